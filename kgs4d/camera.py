@@ -10,8 +10,8 @@ from __future__ import annotations
 
 import torch
 from kornia.core.check import KORNIA_CHECK_SHAPE
-from kornia.geometry.camera import PinholeCamera
 from kornia.geometry import create_meshgrid
+from kornia.geometry.camera import PinholeCamera
 
 __all__ = [
     "OPENGL_TO_OPENCV",

@@ -2,4 +2,16 @@
 
 from __future__ import annotations
 
-__all__: list[str] = []
+from kgs4d.data.frame import Background, Frame, PointCloud, Scene, background_color, frame_pixels, frame_rgb
+from kgs4d.data.images import read_image
+
+__all__ = [
+    "Background",
+    "Frame",
+    "PointCloud",
+    "Scene",
+    "background_color",
+    "frame_pixels",
+    "frame_rgb",
+    "read_image",
+]

@@ -1,0 +1,143 @@
+"""One frame model for every dataset format: an image seen by a calibrated camera at a time."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Literal
+
+import numpy as np
+import torch
+from kornia.geometry.camera import PinholeCamera
+
+from kgs4d.camera import to_pinhole_camera
+
+__all__ = ["Background", "Frame", "PointCloud", "Scene", "background_color", "frame_pixels", "frame_rgb"]
+
+Background = Literal["white", "black", "random"]
+
+
+@dataclass(frozen=True)
+class Frame:
+    """An image of a dynamic scene with its camera and time.
+
+    The image is stored compactly (uint8) and converted on use. Loaders fill ``image`` directly (small scenes,
+    generated scenes) or leave it ``None`` and give ``image_path``, which :class:`Scene` reads lazily and caches.
+
+    Attributes:
+        viewmat: world-to-camera transform in OpenCV axes, [4, 4], float32.
+        K: intrinsics in the half-pixel convention of :mod:`kgs4d.camera`, [3, 3], float32.
+        width: image width W.
+        height: image height H.
+        time: normalised time in [0, 1].
+        camera_id: index of the physical camera (0 for a monocular video).
+        image_path: file the image comes from, or ``None``.
+        image: RGB or RGBA pixels, [H, W, 3 or 4], uint8, or ``None`` until loaded.
+        mask: optional foreground mask, [H, W], bool.
+    """
+
+    viewmat: torch.Tensor
+    K: torch.Tensor
+    width: int
+    height: int
+    time: float
+    camera_id: int = 0
+    image_path: Path | None = None
+    image: np.ndarray | None = field(default=None, repr=False, compare=False)
+    mask: np.ndarray | None = field(default=None, repr=False, compare=False)
+
+    def camera(self) -> PinholeCamera:
+        """This frame's camera as a Kornia pinhole camera of batch size one."""
+        return to_pinhole_camera(self.viewmat[None], self.K[None], self.width, self.height)
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """Points with colours, e.g. from SfM, to initialise Gaussians.
+
+    Attributes:
+        points: positions in world units, [P, 3], float32.
+        colors: colours in [0, 1], [P, 3], float32.
+    """
+
+    points: torch.Tensor
+    colors: torch.Tensor
+
+
+def background_color(background: Background, generator: torch.Generator | None = None) -> torch.Tensor:
+    """The RGB background colour of an option: white, black, or random (drawn from ``generator``).
+
+    Args:
+        background: the option.
+        generator: random generator for ``"random"``.
+
+    Returns:
+        The colour, [3], float32.
+    """
+    if background == "white":
+        return torch.ones(3)
+    if background == "black":
+        return torch.zeros(3)
+    if background == "random":
+        return torch.rand(3, generator=generator)
+    raise ValueError(f"background must be 'white', 'black' or 'random', got {background!r}")
+
+
+@dataclass
+class Scene:
+    """A dataset: frames of its splits, scene bounds and an optional initial point cloud.
+
+    Attributes:
+        root: folder the scene was read from.
+        train: training frames.
+        val: validation frames (may be empty).
+        test: test frames (may be empty).
+        bounds: axis-aligned box ``(min, max)`` holding the scene, each [3].
+        points: initial point cloud, or ``None`` (then Gaussians start at random points in ``bounds``).
+        background: background option that images with alpha are composited onto.
+    """
+
+    root: Path
+    train: Sequence[Frame]
+    val: Sequence[Frame]
+    test: Sequence[Frame]
+    bounds: tuple[torch.Tensor, torch.Tensor]
+    points: PointCloud | None = None
+    background: Background = "white"
+
+
+def frame_pixels(frame: Frame) -> np.ndarray:
+    """The frame's pixels, read from ``image_path`` when the frame holds none.
+
+    Args:
+        frame: the frame.
+
+    Returns:
+        RGB or RGBA pixels, [H, W, 3 or 4], uint8.
+    """
+    if frame.image is not None:
+        return frame.image
+    if frame.image_path is None:
+        raise ValueError("frame has neither an image nor an image path")
+    from kgs4d.data.images import read_image
+
+    return read_image(frame.image_path, frame.width, frame.height)
+
+
+def frame_rgb(frame: Frame, background: torch.Tensor) -> torch.Tensor:
+    """The frame's colours composited onto a background, as floats.
+
+    Args:
+        frame: the frame.
+        background: RGB background colour, [3].
+
+    Returns:
+        Colours in [0, 1], [H, W, 3], float32, on the background's device.
+    """
+    pixels = torch.from_numpy(np.ascontiguousarray(frame_pixels(frame))).to(background.device)
+    rgb = pixels[..., :3].float() / 255.0
+    if pixels.shape[-1] == 4:
+        alpha = pixels[..., 3:].float() / 255.0
+        rgb = rgb * alpha + background.float() * (1.0 - alpha)
+    return rgb
