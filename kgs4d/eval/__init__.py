@@ -1,0 +1,29 @@
+"""Evaluation: image metrics on channels-last renders, optional LPIPS, and the test-split runner."""
+
+from __future__ import annotations
+
+from kgs4d.eval.lpips_metric import LpipsScorer, LpipsUnavailableError, lpips_status
+from kgs4d.eval.metrics import (
+    MS_SSIM_WEIGHTS,
+    ms_ssim,
+    psnr,
+    quantize_8bit,
+    ssim_3dgs,
+    ssim_3dgs_map,
+    ssim_kornia,
+    to_bchw,
+)
+
+__all__ = [
+    "MS_SSIM_WEIGHTS",
+    "LpipsScorer",
+    "LpipsUnavailableError",
+    "lpips_status",
+    "ms_ssim",
+    "psnr",
+    "quantize_8bit",
+    "ssim_3dgs",
+    "ssim_3dgs_map",
+    "ssim_kornia",
+    "to_bchw",
+]

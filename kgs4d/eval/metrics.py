@@ -1,0 +1,206 @@
+"""Image-quality metrics on channels-last renders: PSNR, two named SSIM variants, MS-SSIM, optional LPIPS.
+
+Renders and targets arrive channels-last, ``[..., H, W, 3]`` like the rasterizer's output, and are turned into
+Kornia's channels-first ``[B, 3, H, W]`` exactly once, in :func:`to_bchw`.
+
+Two SSIMs are provided and always named:
+
+- :func:`ssim_3dgs`: the variant 3D-GS and 4D-GS train with and report (11x11 Gaussian window, sigma 1.5, zero
+  padding, averaged over the full map), built on :func:`kornia.filters.filter2d`. kgs4d trains with it and
+  reports it as ``ssim`` so that numbers compare with the paper's tables.
+- :func:`ssim_kornia`: :func:`kornia.metrics.ssim` (reflection padding), reported as ``ssim_kornia``.
+"""
+
+from __future__ import annotations
+
+import math
+
+import kornia
+import torch
+from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
+
+__all__ = [
+    "MS_SSIM_WEIGHTS",
+    "ms_ssim",
+    "psnr",
+    "quantize_8bit",
+    "ssim_3dgs",
+    "ssim_3dgs_map",
+    "ssim_kornia",
+    "to_bchw",
+]
+
+MS_SSIM_WEIGHTS = (0.0448, 0.2856, 0.3001, 0.2363, 0.1333)
+"""Per-scale exponents of MS-SSIM (Wang, Simoncelli and Bovik, 2003)."""
+
+_C1 = 0.01**2
+_C2 = 0.03**2
+
+
+def to_bchw(image: torch.Tensor) -> torch.Tensor:
+    """Turn channels-last images into Kornia's channels-first batch: the one conversion of kgs4d.
+
+    Args:
+        image: images, [..., H, W, D].
+
+    Returns:
+        The same images, [B, D, H, W], with B the product of the leading dimensions (1 when there are none).
+    """
+    KORNIA_CHECK_SHAPE(image, ["*", "H", "W", "D"])
+    h, w, d = image.shape[-3:]
+    return image.reshape(-1, h, w, d).permute(0, 3, 1, 2)
+
+
+def quantize_8bit(image: torch.Tensor) -> torch.Tensor:
+    """Round colours in [0, 1] to the 256 levels of an 8-bit image, as the D-NeRF protocol scores them.
+
+    Args:
+        image: colours, any shape.
+
+    Returns:
+        Clamped colours on the 8-bit grid, same shape and dtype.
+    """
+    return torch.round(image.clamp(0.0, 1.0) * 255.0) / 255.0
+
+
+def _check_pair(image: torch.Tensor, target: torch.Tensor) -> None:
+    KORNIA_CHECK_SHAPE(image, ["*", "H", "W", "D"])
+    KORNIA_CHECK(
+        image.shape == target.shape,
+        f"image and target must have the same shape, got {tuple(image.shape)} and {tuple(target.shape)}",
+    )
+
+
+def psnr(image: torch.Tensor, target: torch.Tensor, max_val: float = 1.0) -> torch.Tensor:
+    """Peak signal-to-noise ratio of each image, in dB (3D-GS averages it over images, not pixels).
+
+    Args:
+        image: renders, [..., H, W, D].
+        target: ground truth, [..., H, W, D].
+        max_val: the data range.
+
+    Returns:
+        PSNR of each image, [...].
+    """
+    _check_pair(image, target)
+    mse = (image - target).pow(2).mean(dim=(-3, -2, -1))
+    return 10.0 * torch.log10(max_val**2 / mse)
+
+
+def _gaussian_window(window_size: int, sigma: float, like: torch.Tensor) -> torch.Tensor:
+    return kornia.filters.get_gaussian_kernel2d(
+        (window_size, window_size), (sigma, sigma), device=like.device, dtype=like.dtype
+    )
+
+
+def ssim_3dgs_map(image: torch.Tensor, target: torch.Tensor, window_size: int = 11, sigma: float = 1.5) -> torch.Tensor:
+    """The SSIM map of 3D-GS / 4D-GS: Gaussian window, zero padding (``border_type="constant"``).
+
+    Args:
+        image: images, [B, D, H, W].
+        target: images, [B, D, H, W].
+        window_size: side of the Gaussian window.
+        sigma: standard deviation of the window in pixels.
+
+    Returns:
+        The SSIM map, [B, D, H, W].
+    """
+    kernel = _gaussian_window(window_size, sigma, image)
+
+    def blur(x: torch.Tensor) -> torch.Tensor:
+        return kornia.filters.filter2d(x, kernel, border_type="constant")
+
+    mu1, mu2 = blur(image), blur(target)
+    mu1_sq, mu2_sq, mu12 = mu1 * mu1, mu2 * mu2, mu1 * mu2
+    sigma1_sq = blur(image * image) - mu1_sq
+    sigma2_sq = blur(target * target) - mu2_sq
+    sigma12 = blur(image * target) - mu12
+    num = (2.0 * mu12 + _C1) * (2.0 * sigma12 + _C2)
+    den = (mu1_sq + mu2_sq + _C1) * (sigma1_sq + sigma2_sq + _C2)
+    return num / den
+
+
+def ssim_3dgs(image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
+    """SSIM as 3D-GS / 4D-GS train with and report it: the zero-padded map averaged over each full image.
+
+    Args:
+        image: renders, [..., H, W, D].
+        target: ground truth, [..., H, W, D].
+
+    Returns:
+        SSIM of each image, [...].
+    """
+    _check_pair(image, target)
+    smap = ssim_3dgs_map(to_bchw(image), to_bchw(target))
+    return smap.mean(dim=(1, 2, 3)).reshape(image.shape[:-3])
+
+
+def ssim_kornia(image: torch.Tensor, target: torch.Tensor, window_size: int = 11) -> torch.Tensor:
+    """SSIM of :func:`kornia.metrics.ssim` (Gaussian window, reflection padding), averaged over each image.
+
+    Args:
+        image: renders, [..., H, W, D].
+        target: ground truth, [..., H, W, D].
+        window_size: side of the Gaussian window.
+
+    Returns:
+        SSIM of each image, [...].
+    """
+    _check_pair(image, target)
+    smap = kornia.metrics.ssim(to_bchw(image), to_bchw(target), window_size)
+    return smap.mean(dim=(1, 2, 3)).reshape(image.shape[:-3])
+
+
+def _ms_ssim_levels(height: int, width: int, window_size: int) -> int:
+    """Scales that fit: the coarsest one must still be at least one window wide (at most five)."""
+    side = min(height, width)
+    if side < window_size:
+        return 1
+    return max(1, min(len(MS_SSIM_WEIGHTS), 1 + int(math.floor(math.log2(side / window_size)))))
+
+
+def _contrast_structure(x: torch.Tensor, y: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+    """The contrast-structure term of SSIM averaged over each image, [B]."""
+
+    def blur(v: torch.Tensor) -> torch.Tensor:
+        return kornia.filters.filter2d(v, kernel, border_type="constant")
+
+    mu1, mu2 = blur(x), blur(y)
+    s1 = blur(x * x) - mu1 * mu1
+    s2 = blur(y * y) - mu2 * mu2
+    s12 = blur(x * y) - mu1 * mu2
+    return ((2.0 * s12 + _C2) / (s1 + s2 + _C2)).mean(dim=(1, 2, 3))
+
+
+def ms_ssim(image: torch.Tensor, target: torch.Tensor, window_size: int = 11, sigma: float = 1.5) -> torch.Tensor:
+    """Multi-scale SSIM (Wang et al. 2003) with the zero-padded Gaussian window of :func:`ssim_3dgs`.
+
+    Contrast-structure terms of the finer scales and the full SSIM of the coarsest scale are combined with the
+    standard exponents; images are halved by 2x2 average pooling between scales. Images too small for five
+    scales use as many as fit (the coarsest at least ``window_size`` wide) with the exponents renormalised.
+
+    Args:
+        image: renders in [0, 1], [..., H, W, D].
+        target: ground truth in [0, 1], [..., H, W, D].
+        window_size: side of the Gaussian window.
+        sigma: standard deviation of the window in pixels.
+
+    Returns:
+        MS-SSIM of each image, [...].
+    """
+    _check_pair(image, target)
+    x, y = to_bchw(image), to_bchw(target)
+    levels = _ms_ssim_levels(x.shape[-2], x.shape[-1], window_size)
+    weights = torch.tensor(MS_SSIM_WEIGHTS[:levels], device=x.device, dtype=x.dtype)
+    weights = weights / weights.sum()
+    kernel = _gaussian_window(window_size, sigma, x)
+    values = []
+    for level in range(levels):
+        if level == levels - 1:
+            values.append(ssim_3dgs_map(x, y, window_size, sigma).mean(dim=(1, 2, 3)).clamp_min(0.0))
+            break
+        values.append(_contrast_structure(x, y, kernel).clamp_min(0.0))
+        x = torch.nn.functional.avg_pool2d(x, 2)
+        y = torch.nn.functional.avg_pool2d(y, 2)
+    stacked = torch.stack(values, dim=-1)
+    return torch.prod(stacked**weights, dim=-1).reshape(image.shape[:-3])
