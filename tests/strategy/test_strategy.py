@@ -1,0 +1,195 @@
+from __future__ import annotations
+
+import pytest
+import torch
+from torch import nn
+
+from kgs4d.strategy import DefaultStrategy, duplicate, remove, reset_opa, split
+
+
+def _splats(n=8, seed=0):
+    g = torch.Generator().manual_seed(seed)
+    params = nn.ParameterDict(
+        {
+            "means": torch.randn(n, 3, generator=g),
+            "quats": torch.randn(n, 4, generator=g),
+            "scales": torch.log(torch.rand(n, 3, generator=g) * 0.1 + 0.01),
+            "opacities": torch.randn(n, generator=g),
+            "sh0": torch.randn(n, 1, 3, generator=g),
+            "shN": torch.randn(n, 3, 3, generator=g),
+        }
+    )
+    opts = {k: torch.optim.Adam([{"params": [p], "lr": 1e-2, "name": k}]) for k, p in params.items()}
+    return params, opts
+
+
+def _take_adam_steps(params, opts, steps=2):
+    for _ in range(steps):
+        loss = sum((p * torch.arange(p.numel()).reshape(p.shape)).pow(2).sum() for p in params.values())
+        for o in opts.values():
+            o.zero_grad()
+        loss.backward()
+        for o in opts.values():
+            o.step()
+
+
+def _exp_avg(opts, key, params):
+    return opts[key].state[params[key]]["exp_avg"]
+
+
+def test_remove_keeps_moment_rows_with_their_gaussians():
+    params, opts = _splats()
+    _take_adam_steps(params, opts)
+    before = {k: (params[k].data.clone(), _exp_avg(opts, k, params).clone()) for k in params}
+    state = {"grad2d": torch.arange(8.0), "count": torch.ones(8), "scene_scale": 1.0}
+    mask = torch.tensor([0, 1, 0, 0, 1, 1, 0, 0], dtype=torch.bool)
+    remove(params, opts, state, mask)
+    keep = torch.where(~mask)[0]
+    for k in params:
+        torch.testing.assert_close(params[k].data, before[k][0][keep])
+        torch.testing.assert_close(_exp_avg(opts, k, params), before[k][1][keep])
+        assert opts[k].param_groups[0]["params"][0] is params[k]
+    torch.testing.assert_close(state["grad2d"], keep.float())
+    _take_adam_steps(params, opts, 1)  # the optimiser still works on the new tensors
+
+
+def test_duplicate_appends_copies_with_zero_moments():
+    params, opts = _splats()
+    _take_adam_steps(params, opts)
+    old_means = params["means"].data.clone()
+    old_m = _exp_avg(opts, "means", params).clone()
+    state = {"grad2d": torch.arange(8.0), "count": torch.ones(8), "scene_scale": 1.0}
+    mask = torch.zeros(8, dtype=torch.bool)
+    mask[[2, 5]] = True
+    duplicate(params, opts, state, mask)
+    assert params["means"].shape[0] == 10
+    torch.testing.assert_close(params["means"].data[8:], old_means[[2, 5]])
+    torch.testing.assert_close(_exp_avg(opts, "means", params)[:8], old_m)
+    assert torch.all(_exp_avg(opts, "means", params)[8:] == 0)
+    assert state["grad2d"].shape == (10,) and torch.all(state["grad2d"][8:] == 0)
+
+
+def test_split_preserves_total_mean_and_shrinks():
+    params, opts = _splats()
+    _take_adam_steps(params, opts)
+    total_before = params["means"].data.sum(0)
+    old = params["means"].data.clone()
+    mask = torch.zeros(8, dtype=torch.bool)
+    mask[[0, 3, 7]] = True
+    old_scales = params["scales"].data[mask].clone()
+    split(params, opts, {}, mask, generator=torch.Generator().manual_seed(1))
+    assert params["means"].shape[0] == 11
+    # the kept five plus the six children: their sum equals the old sum plus the three parents once more
+    torch.testing.assert_close(params["means"].data.sum(0), total_before + old[mask].sum(0))
+    torch.testing.assert_close(params["means"].data[5:8] + params["means"].data[8:], 2 * old[mask])
+    torch.testing.assert_close(params["scales"].data[5:8], old_scales - torch.log(torch.tensor(1.6)))
+    assert torch.all(_exp_avg(opts, "means", params)[5:] == 0)
+
+
+def test_reset_opa_clamps_and_zeroes_moments():
+    params, opts = _splats()
+    _take_adam_steps(params, opts)
+    reset_opa(params, opts, value=0.01)
+    assert torch.all(torch.sigmoid(params["opacities"].data) <= 0.01 + 1e-6)
+    assert torch.all(_exp_avg(opts, "opacities", params) == 0)
+
+
+def _info(params, grad_scale, visible=None):
+    n = params["means"].shape[0]
+    means2d = torch.zeros(1, n, 2, requires_grad=True)
+    (means2d * grad_scale.reshape(1, n, 1)).sum().backward()
+    vis = torch.ones(n, dtype=torch.bool) if visible is None else visible
+    radii = vis.reshape(1, n, 1).int().expand(1, n, 2)
+    return {"means2d": means2d, "radii": radii, "width": 2, "height": 2, "n_cameras": 1}
+
+
+def test_strategy_grows_by_gradient_and_respects_budget():
+    params, opts = _splats(n=8)
+    strat = DefaultStrategy(refine_start_iter=0, refine_every=1, reset_every=0, max_gaussians=11, grow_grad2d=0.5)
+    strat.check_sanity(params, opts)
+    state = strat.initialize_state(scene_scale=1.0)
+    grad = torch.tensor([0.0, 2.0, 3.0, 0.0, 4.0, 5.0, 6.0, 0.1])
+    info = _info(params, grad)
+    out = strat.step_post_backward(params, opts, state, step=1, info=info)
+    assert out["duplicated"] + out["split"] == 3
+    n = params["means"].shape[0]
+    assert n <= 11
+    for _ in range(3):
+        out = strat.step_post_backward(params, opts, state, 2, _info(params, torch.full((n,), 9.0)))
+        n = params["means"].shape[0]
+        assert n <= 11
+        strat.check_sanity(params, opts)
+
+
+def test_strategy_budget_picks_highest_gradients():
+    params, opts = _splats(n=8)
+    params["scales"].data.fill_(-10.0)  # all small: every grown one is a clone of its parent
+    strat = DefaultStrategy(refine_start_iter=0, refine_every=1, reset_every=0, max_gaussians=10, grow_grad2d=0.5)
+    state = strat.initialize_state()
+    means = params["means"].data.clone()
+    grad = torch.tensor([0.0, 2.0, 3.0, 0.0, 4.0, 5.0, 6.0, 0.1])
+    strat.step_post_backward(params, opts, state, 1, _info(params, grad))
+    torch.testing.assert_close(params["means"].data[8:], means[[5, 6]])
+
+
+def test_strategy_prunes_low_opacity_and_skips_invisible():
+    params, opts = _splats(n=6)
+    params["opacities"].data[:] = torch.tensor([5.0, -9.0, 5.0, -9.0, 5.0, 5.0])
+    strat = DefaultStrategy(refine_start_iter=0, refine_every=1, reset_every=0, grow_grad2d=1e9)
+    state = strat.initialize_state()
+    visible = torch.tensor([1, 1, 0, 1, 1, 1], dtype=torch.bool)
+    info = _info(params, torch.ones(6), visible)
+    strat._update_state(params, state, info)
+    assert state["count"].tolist() == [1, 1, 0, 1, 1, 1]
+    out = strat.step_post_backward(params, opts, state, 1, _info(params, torch.ones(4 + 2)))
+    assert out["pruned"] == 2 and params["means"].shape[0] == 4
+    assert torch.all(torch.sigmoid(params["opacities"].data) > 0.5)
+
+
+def test_gradient_normalisation_matches_gsplat():
+    params, opts = _splats(n=2)
+    strat = DefaultStrategy()
+    state = strat.initialize_state()
+    means2d = torch.zeros(3, 2, 2, requires_grad=True)
+    (means2d * torch.tensor([1.0, 2.0])).sum().backward()
+    info = {"means2d": means2d, "radii": torch.ones(3, 2, 2, dtype=torch.int32), "width": 10, "height": 20}
+    strat._update_state(params, state, info)
+    expected = torch.tensor([1.0 * 5 * 3, 2.0 * 10 * 3]).norm()
+    torch.testing.assert_close(state["grad2d"], torch.full((2,), expected.item()) * 3)
+    assert state["count"].tolist() == [3.0, 3.0]
+
+
+def test_check_sanity_errors():
+    params, opts = _splats()
+    del opts["sh0"]
+    with pytest.raises(Exception, match="no optimiser"):
+        DefaultStrategy().check_sanity(params, opts)
+    params, opts = _splats()
+    with pytest.raises(Exception, match="budget"):
+        DefaultStrategy(max_gaussians=4).check_sanity(params, opts)
+
+
+class _Embedded(nn.Module):
+    def __init__(self, n):
+        super().__init__()
+        self.embedding = nn.Parameter(torch.arange(n, dtype=torch.float32)[:, None].repeat(1, 2))
+
+    def remap(self, indices):
+        self.embedding = nn.Parameter(self.embedding.data[indices])
+
+
+def test_per_gaussian_module_state_follows_the_same_rule():
+    params, opts = _splats()
+    field = _Embedded(8)
+    fopt = torch.optim.Adam(field.parameters(), lr=1e-2)
+    (field.embedding * torch.arange(16.0).reshape(8, 2)).sum().backward()
+    fopt.step()
+    m = fopt.state[field.embedding]["exp_avg"].clone()
+    emb = field.embedding.data.clone()
+    mask = torch.zeros(8, dtype=torch.bool)
+    mask[[1, 4]] = True
+    remove(params, opts, {}, mask, modules=[field], module_optimizers=[fopt])
+    keep = torch.where(~mask)[0]
+    torch.testing.assert_close(field.embedding.data, emb[keep])
+    assert fopt.param_groups[0]["params"][0] is field.embedding
+    torch.testing.assert_close(fopt.state[field.embedding]["exp_avg"], m[keep])
