@@ -2,16 +2,54 @@
 
 from __future__ import annotations
 
-from kgs4d.data.frame import Background, Frame, PointCloud, Scene, background_color, frame_pixels, frame_rgb
-from kgs4d.data.images import read_image
+from kgs4d.data.dnerf import DNERF_BOUNDS, is_dnerf, load_dnerf
+from kgs4d.data.formats import FORMATS, detect_format, load_scene
+from kgs4d.data.frame import (
+    Background,
+    Frame,
+    PointCloud,
+    Scene,
+    background_color,
+    cache_frame,
+    frame_mask,
+    frame_pixels,
+    frame_rgb,
+)
+from kgs4d.data.hypernerf import is_hypernerf, load_hypernerf
+from kgs4d.data.images import downscaled_size, image_size, read_image, read_mask
+from kgs4d.data.init import init_gaussians, nearest_neighbor_distances, random_points
+from kgs4d.data.panoptic import is_panoptic, load_panoptic
+from kgs4d.data.ply import read_ply
+from kgs4d.data.validate import DatasetError, MissingFileError
 
 __all__ = [
     "Background",
+    "DNERF_BOUNDS",
+    "DatasetError",
+    "FORMATS",
     "Frame",
+    "MissingFileError",
     "PointCloud",
     "Scene",
     "background_color",
+    "cache_frame",
+    "detect_format",
+    "downscaled_size",
+    "frame_mask",
     "frame_pixels",
     "frame_rgb",
+    "image_size",
+    "init_gaussians",
+    "is_dnerf",
+    "is_hypernerf",
+    "is_panoptic",
+    "load_dnerf",
+    "load_hypernerf",
+    "load_panoptic",
+    "load_scene",
+    "nearest_neighbor_distances",
+    "random_points",
     "read_image",
+    "read_mask",
+    "read_ply",
 ]

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 from collections.abc import Sequence
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from pathlib import Path
 from typing import Literal
 
@@ -12,8 +12,19 @@ import torch
 from kornia.geometry.camera import PinholeCamera
 
 from kgs4d.camera import to_pinhole_camera
+from kgs4d.data.images import read_image, read_mask
 
-__all__ = ["Background", "Frame", "PointCloud", "Scene", "background_color", "frame_pixels", "frame_rgb"]
+__all__ = [
+    "Background",
+    "Frame",
+    "PointCloud",
+    "Scene",
+    "background_color",
+    "cache_frame",
+    "frame_mask",
+    "frame_pixels",
+    "frame_rgb",
+]
 
 Background = Literal["white", "black", "random"]
 
@@ -22,8 +33,9 @@ Background = Literal["white", "black", "random"]
 class Frame:
     """An image of a dynamic scene with its camera and time.
 
-    The image is stored compactly (uint8) and converted on use. Loaders fill ``image`` directly (small scenes,
-    generated scenes) or leave it ``None`` and give ``image_path``, which :class:`Scene` reads lazily and caches.
+    The image is stored compactly (uint8) and converted on use (:func:`frame_rgb`). Loaders fill ``image`` when
+    they cache (``cache=True``: every image read once at load time) or leave it ``None`` and give ``image_path``,
+    which :func:`frame_pixels` reads on each access (lazy mode). The same holds for ``mask`` and ``mask_path``.
 
     Attributes:
         viewmat: world-to-camera transform in OpenCV axes, [4, 4], float32.
@@ -35,6 +47,11 @@ class Frame:
         image_path: file the image comes from, or ``None``.
         image: RGB or RGBA pixels, [H, W, 3 or 4], uint8, or ``None`` until loaded.
         mask: optional foreground mask, [H, W], bool.
+        mask_path: file the mask comes from (non-zero pixels are foreground), or ``None``.
+        downscale: integer factor by which the files at ``image_path`` / ``mask_path`` are shrunk when read;
+            ``width``, ``height`` and ``K`` already describe the shrunk image.
+        distortion: lens distortion the loader found, OpenCV order ``(k1, k2, p1, p2, k3)``, [5], float32, or
+            ``None`` for an ideal pinhole. kgs4d renders pinhole images: the coefficients are recorded, not applied.
     """
 
     viewmat: torch.Tensor
@@ -46,6 +63,9 @@ class Frame:
     image_path: Path | None = None
     image: np.ndarray | None = field(default=None, repr=False, compare=False)
     mask: np.ndarray | None = field(default=None, repr=False, compare=False)
+    mask_path: Path | None = None
+    downscale: int = 1
+    distortion: torch.Tensor | None = None
 
     def camera(self) -> PinholeCamera:
         """This frame's camera as a Kornia pinhole camera of batch size one."""
@@ -96,6 +116,7 @@ class Scene:
         bounds: axis-aligned box ``(min, max)`` holding the scene, each [3].
         points: initial point cloud, or ``None`` (then Gaussians start at random points in ``bounds``).
         background: background option that images with alpha are composited onto.
+        near_far: near and far depth of the scene when the format gives them, else ``None``.
     """
 
     root: Path
@@ -105,6 +126,7 @@ class Scene:
     bounds: tuple[torch.Tensor, torch.Tensor]
     points: PointCloud | None = None
     background: Background = "white"
+    near_far: tuple[float, float] | None = None
 
 
 def frame_pixels(frame: Frame) -> np.ndarray:
@@ -120,9 +142,35 @@ def frame_pixels(frame: Frame) -> np.ndarray:
         return frame.image
     if frame.image_path is None:
         raise ValueError("frame has neither an image nor an image path")
-    from kgs4d.data.images import read_image
+    return read_image(frame.image_path, frame.width, frame.height, downscale=frame.downscale)
 
-    return read_image(frame.image_path, frame.width, frame.height)
+
+def frame_mask(frame: Frame) -> np.ndarray | None:
+    """The frame's foreground mask, read from ``mask_path`` when the frame holds none.
+
+    Args:
+        frame: the frame.
+
+    Returns:
+        The mask, [H, W], bool, or ``None`` when the frame has no mask.
+    """
+    if frame.mask is not None:
+        return frame.mask
+    if frame.mask_path is None:
+        return None
+    return read_mask(frame.mask_path, frame.width, frame.height, downscale=frame.downscale)
+
+
+def cache_frame(frame: Frame) -> Frame:
+    """A copy of the frame holding its image (and mask) in memory, read once from its files.
+
+    Args:
+        frame: the frame.
+
+    Returns:
+        The frame with ``image`` (and ``mask`` when it has one) filled.
+    """
+    return replace(frame, image=frame_pixels(frame), mask=frame_mask(frame))
 
 
 def frame_rgb(frame: Frame, background: torch.Tensor) -> torch.Tensor:
