@@ -91,7 +91,7 @@ def read_image(path: Path, width: int | None = None, height: int | None = None, 
     if downscale != 1:
         im = im.resize(downscaled_size(im.width, im.height, downscale, path), Image.Resampling.LANCZOS)
     _check_size(path, im.size, width, height, downscale)
-    return np.asarray(im, dtype=np.uint8)
+    return np.array(im, dtype=np.uint8)  # a writable array: torch.from_numpy warns on read-only ones
 
 
 def read_mask(path: Path, width: int | None = None, height: int | None = None, *, downscale: int = 1) -> np.ndarray:
