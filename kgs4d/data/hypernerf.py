@@ -42,6 +42,18 @@ def is_hypernerf(root: Path) -> bool:
     return (root / "dataset.json").is_file()
 
 
+def _scene_info(path: Path) -> tuple[float, np.ndarray, float, float]:
+    """Scale, centre, near and far of ``scene.json``."""
+    scene = read_json(path)
+    scale = json_number(json_key(scene, "scale", path), path, "scale")
+    center = json_array(json_key(scene, "center", path), (3,), path, "center")
+    if scale <= 0:
+        raise DatasetError(f"{path}: scale must be positive, got {scale}")
+    near = json_number(json_key(scene, "near", path), path, "near")
+    far = json_number(json_key(scene, "far", path), path, "far")
+    return scale, center, near, far
+
+
 def _ids(dataset: Any, key: str, path: Path) -> list[str]:
     ids = json_key(dataset, key, path)
     if not isinstance(ids, list) or not all(isinstance(i, str) for i in ids):
@@ -184,13 +196,8 @@ def load_hypernerf(
     """
     root = check_options(root, downscale, background)
     dataset_path, metadata_path, scene_path = root / "dataset.json", root / "metadata.json", root / "scene.json"
-    dataset, metadata, scene = read_json(dataset_path), read_json(metadata_path), read_json(scene_path)
-    scale = json_number(json_key(scene, "scale", scene_path), scene_path, "scale")
-    center = json_array(json_key(scene, "center", scene_path), (3,), scene_path, "center")
-    if scale <= 0:
-        raise DatasetError(f"{scene_path}: scale must be positive, got {scale}")
-    near = json_number(json_key(scene, "near", scene_path), scene_path, "near")
-    far = json_number(json_key(scene, "far", scene_path), scene_path, "far")
+    dataset, metadata = read_json(dataset_path), read_json(metadata_path)
+    scale, center, near, far = _scene_info(scene_path)
     train_ids, val_ids = _ids(dataset, "train_ids", dataset_path), _ids(dataset, "val_ids", dataset_path)
     time_ids = {item: _time_index(metadata, item, metadata_path) for item in train_ids + val_ids}
     last = max(time_ids.values(), default=0)

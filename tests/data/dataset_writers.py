@@ -86,7 +86,9 @@ def write_hypernerf(
     """A HyperNeRF capture of 4 train and 2 val ids on 2 cameras, scale 0.5, centre (1, 2, 3)."""
     center = np.array([1.0, 2.0, 3.0])
     train, val = ["t0", "t1", "t2", "t3"], ["v0", "v1"]
-    write_json(root / "dataset.json", {"count": 6, "num_exemplars": 4, "ids": train + val, "train_ids": train, "val_ids": val})
+    write_json(
+        root / "dataset.json", {"count": 6, "num_exemplars": 4, "ids": train + val, "train_ids": train, "val_ids": val}
+    )
     metadata = {}
     for i, item in enumerate(train + val):
         metadata[item] = {"warp_id": i % 4, "appearance_id": i % 4, "camera_id": i % 2, "time_id": i % 4}
@@ -168,7 +170,9 @@ def write_ply(path: Path, points: np.ndarray, colors: np.ndarray, *, binary: boo
         "end_header",
     ]
     cdt = "<f4" if float_colors else "u1"
-    dtype = np.dtype([(n, "<f4") for n in ("x", "y", "z", "nx", "ny", "nz")] + [(n, cdt) for n in ("red", "green", "blue")])
+    dtype = np.dtype(
+        [(n, "<f4") for n in ("x", "y", "z", "nx", "ny", "nz")] + [(n, cdt) for n in ("red", "green", "blue")]
+    )
     table = np.zeros(len(points), dtype=dtype)
     for i, name in enumerate("xyz"):
         table[name] = points[:, i]

@@ -75,9 +75,7 @@ def test_init_gaussians_layout_and_values():
     assert all(v.dtype == torch.float64 for v in params.values())
     expected_scale = np.log(np.sqrt((_knn_reference(xyz, 3) ** 2).mean(1)))
     np.testing.assert_allclose(params["scales"].numpy(), np.repeat(expected_scale[:, None], 3, 1), rtol=1e-10)
-    g = activate(
-        params["means"], params["quats"], params["scales"], params["opacities"], params["sh0"], params["shN"]
-    )
+    g = activate(params["means"], params["quats"], params["scales"], params["opacities"], params["sh0"], params["shN"])
     torch.testing.assert_close(g.means, cloud.points)
     torch.testing.assert_close(g.quats, torch.tensor([[1.0, 0.0, 0.0, 0.0]], dtype=torch.float64).expand(30, 4))
     torch.testing.assert_close(g.opacities, torch.full((30,), 0.1, dtype=torch.float64))
