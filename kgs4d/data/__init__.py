@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from kgs4d.data.builtin import BuiltinSceneConfig, builtin_scene_path, make_builtin_scene, render_builtin_view
 from kgs4d.data.dnerf import DNERF_BOUNDS, is_dnerf, load_dnerf
 from kgs4d.data.formats import FORMATS, detect_format, load_scene
 from kgs4d.data.frame import (
@@ -24,6 +25,7 @@ from kgs4d.data.validate import DatasetError, MissingFileError
 
 __all__ = [
     "Background",
+    "BuiltinSceneConfig",
     "DNERF_BOUNDS",
     "DatasetError",
     "FORMATS",
@@ -32,6 +34,7 @@ __all__ = [
     "PointCloud",
     "Scene",
     "background_color",
+    "builtin_scene_path",
     "cache_frame",
     "detect_format",
     "downscaled_size",
@@ -47,9 +50,11 @@ __all__ = [
     "load_hypernerf",
     "load_panoptic",
     "load_scene",
+    "make_builtin_scene",
     "nearest_neighbor_distances",
     "random_points",
     "read_image",
     "read_mask",
     "read_ply",
+    "render_builtin_view",
 ]
