@@ -10,7 +10,7 @@ import torch
 from kornia.core.check import KORNIA_CHECK
 from torch import nn
 
-from kgs4d.strategy.ops import duplicate, remove, reset_opa, split
+from kgs4d.strategy.ops import Params, duplicate, remove, reset_opa, split
 
 __all__ = ["DefaultStrategy"]
 
@@ -60,7 +60,7 @@ class DefaultStrategy:
         """Fresh strategy state: accumulated gradient and count (created lazily) and the scene scale."""
         return {"grad2d": None, "count": None, "scene_scale": float(scene_scale)}
 
-    def check_sanity(self, params: Mapping[str, nn.Parameter], optimizers: Mapping[str, torch.optim.Optimizer]) -> None:
+    def check_sanity(self, params: Params, optimizers: Mapping[str, torch.optim.Optimizer]) -> None:
         """Check that every Gaussian attribute has a parameter of N rows and its own single-group optimiser."""
         KORNIA_CHECK(all(k in params for k in _KEYS), f"splats must hold {_KEYS}, got {sorted(params)}")
         n = params["means"].shape[0]
@@ -83,7 +83,7 @@ class DefaultStrategy:
 
     def step_post_backward(
         self,
-        params: MutableMapping[str, nn.Parameter],
+        params: Params,
         optimizers: Mapping[str, torch.optim.Optimizer],
         state: MutableMapping[str, Any],
         step: int,
@@ -115,16 +115,15 @@ class DefaultStrategy:
         if step > self.refine_start_iter and step % self.refine_every == 0:
             out["duplicated"], out["split"] = self._grow(params, optimizers, state, generator, kw)
             out["pruned"] = self._prune(params, optimizers, state, step, kw)
-            state["grad2d"].zero_()
-            state["count"].zero_()
+            if state["grad2d"] is not None:
+                state["grad2d"].zero_()
+                state["count"].zero_()
         if self.reset_every > 0 and step % self.reset_every == 0 and step > 0:
             reset_opa(params, optimizers, value=self.prune_opa * 2.0)
             out["reset"] = 1
         return out
 
-    def _update_state(
-        self, params: Mapping[str, nn.Parameter], state: MutableMapping[str, Any], info: Mapping[str, Any]
-    ) -> None:
+    def _update_state(self, params: Params, state: MutableMapping[str, Any], info: Mapping[str, Any]) -> None:
         means2d = info[self.key_for_gradient]
         if means2d.grad is None:
             return
@@ -145,7 +144,7 @@ class DefaultStrategy:
 
     def _grow(
         self,
-        params: MutableMapping[str, nn.Parameter],
+        params: Params,
         optimizers: Mapping[str, torch.optim.Optimizer],
         state: MutableMapping[str, Any],
         generator: torch.Generator | None,
@@ -171,7 +170,7 @@ class DefaultStrategy:
 
     def _prune(
         self,
-        params: MutableMapping[str, nn.Parameter],
+        params: Params,
         optimizers: Mapping[str, torch.optim.Optimizer],
         state: MutableMapping[str, Any],
         step: int,

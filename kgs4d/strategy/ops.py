@@ -21,9 +21,9 @@ import torch
 from kornia.geometry.conversions import quaternion_to_rotation_matrix
 from torch import nn
 
-__all__ = ["duplicate", "remap_gaussians", "remove", "reset_opa", "split"]
+__all__ = ["Params", "duplicate", "remap_gaussians", "remove", "reset_opa", "split"]
 
-Params = MutableMapping[str, nn.Parameter]
+Params = MutableMapping[str, nn.Parameter] | nn.ParameterDict
 Optimizers = Mapping[str, torch.optim.Optimizer]
 
 

@@ -1,0 +1,34 @@
+"""Training: typed configs and presets, the model, losses, the loop with densification, checkpoints."""
+
+from __future__ import annotations
+
+from kgs4d.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, atomic_save, load_checked
+from kgs4d.train.config import LrSchedule, OptimConfig, StrategyConfig, TrainConfig, config_from_dict, config_to_dict
+from kgs4d.train.losses import photometric_loss
+from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians, RasterizeFn, default_rasterize_fn
+from kgs4d.train.presets import OPTIM_PRESETS, PRESETS, optim_preset, preset
+from kgs4d.train.trainer import Trainer, frame_batch
+
+__all__ = [
+    "CHECKPOINT_FORMAT",
+    "OPTIM_PRESETS",
+    "PRESETS",
+    "SPLAT_KEYS",
+    "CheckpointError",
+    "DynamicGaussians",
+    "LrSchedule",
+    "OptimConfig",
+    "RasterizeFn",
+    "StrategyConfig",
+    "TrainConfig",
+    "Trainer",
+    "atomic_save",
+    "config_from_dict",
+    "config_to_dict",
+    "default_rasterize_fn",
+    "frame_batch",
+    "load_checked",
+    "optim_preset",
+    "photometric_loss",
+    "preset",
+]

@@ -1,0 +1,132 @@
+"""Canonical Gaussians plus an optional deformation field: the model a run trains, renders and exports."""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import torch
+from kornia.core.check import KORNIA_CHECK
+from torch import nn
+
+from kgs4d.features.base import DeformationField
+from kgs4d.gaussians import activate
+
+__all__ = ["SPLAT_KEYS", "DynamicGaussians", "RasterizeFn", "default_rasterize_fn"]
+
+SPLAT_KEYS = ("means", "quats", "scales", "opacities", "sh0", "shN")
+"""Keys of the raw parameters in ``splats`` (see :mod:`kgs4d.gaussians`)."""
+
+RasterizeFn = Callable[..., tuple[torch.Tensor, torch.Tensor, dict[str, Any]]]
+"""A callable with the signature of :func:`kgs4d.rasterize.rasterization` (gsplat's ``rasterization``)."""
+
+
+def default_rasterize_fn() -> RasterizeFn:
+    """kgs4d's own splatter, imported on first use."""
+    from kgs4d import rasterize
+
+    fn = getattr(rasterize, "rasterization", None)
+    if fn is None:
+        raise RuntimeError("kgs4d.rasterize.rasterization is not available in this install; pass rasterize_fn")
+    return fn
+
+
+class DynamicGaussians(nn.Module):
+    """Raw canonical Gaussians (``splats``) and the field that moves them in time.
+
+    Args:
+        splats: raw parameters keyed by :data:`SPLAT_KEYS`, each with N rows.
+        field: deformation field, or ``None`` for static Gaussians.
+        sh_degree: largest SH degree of the colours.
+    """
+
+    def __init__(self, splats: Mapping[str, torch.Tensor], field: DeformationField | None, sh_degree: int) -> None:
+        super().__init__()
+        missing = [k for k in SPLAT_KEYS if k not in splats]
+        KORNIA_CHECK(not missing, f"splats lack {missing}")
+        self.splats = nn.ParameterDict({k: nn.Parameter(torch.as_tensor(splats[k])) for k in SPLAT_KEYS})
+        self.field = field
+        self.sh_degree = sh_degree
+
+    @property
+    def num_gaussians(self) -> int:
+        """The number N of Gaussians."""
+        return int(self.splats["means"].shape[0])
+
+    def nbytes(self) -> int:
+        """Storage of the Gaussians and the field, in bytes."""
+        total = sum(p.numel() * p.element_size() for p in self.splats.values())
+        if self.field is not None:
+            total += self.field.nbytes
+        return total
+
+    def raw_at(self, times: torch.Tensor | None, use_field: bool = True) -> dict[str, torch.Tensor]:
+        """Raw parameters at T times (or canonical ones when ``times`` is ``None`` or the field is off).
+
+        Args:
+            times: times in [0, 1], [T], or ``None``.
+            use_field: apply the deformation field.
+
+        Returns:
+            Raw parameters; the deformed ones carry a leading [T] dimension when ``times`` is given.
+        """
+        out = {k: self.splats[k] for k in SPLAT_KEYS}
+        if times is None or self.field is None or not use_field:
+            return out
+        deformed = self.field.forward_times(out["means"], out["quats"], out["scales"], times)
+        out.update(means=deformed.means, quats=deformed.quats, scales=deformed.scales)
+        return out
+
+    def render(
+        self,
+        viewmats: torch.Tensor,
+        Ks: torch.Tensor,
+        times: torch.Tensor,
+        width: int,
+        height: int,
+        rasterize_fn: RasterizeFn,
+        background: torch.Tensor | None = None,
+        sh_degree: int | None = None,
+        use_field: bool = True,
+    ) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
+        """Render C views, each at its own time.
+
+        Views sharing one time are rendered in one call with C cameras; otherwise the deformed Gaussians carry
+        a batch dimension [C] and each is seen by its own camera (gsplat's batching).
+
+        Args:
+            viewmats: world-to-camera transforms, [C, 4, 4].
+            Ks: intrinsics, [C, 3, 3].
+            times: time of each view, [C].
+            width: image width W.
+            height: image height H.
+            rasterize_fn: the rasterizer.
+            background: background colour, [3], or ``None`` for black.
+            sh_degree: active SH degree (``None``: the model's).
+            use_field: apply the deformation field (off in the coarse stage).
+
+        Returns:
+            ``(colors [C, H, W, 3], alphas [C, H, W, 1], meta)`` of the rasterizer.
+        """
+        c = viewmats.shape[0]
+        degree = self.sh_degree if sh_degree is None else sh_degree
+        k = (degree + 1) ** 2
+        shared = bool(torch.all(times == times[0]).item()) if c > 1 else True
+        raw = self.raw_at(times[:1] if shared else times, use_field)
+        g = activate(raw["means"], raw["quats"], raw["scales"], raw["opacities"], raw["sh0"], raw["shN"])
+        colors = g.colors[..., :k, :]
+        if raw["means"].dim() == 3 and shared:
+            g = g._replace(means=g.means[0], quats=g.quats[0], scales=g.scales[0])
+        bgs = None if background is None else background.to(viewmats).expand(c, 3)
+        if shared or self.field is None or not use_field:
+            return rasterize_fn(
+                g.means, g.quats, g.scales, g.opacities, colors, viewmats, Ks, width, height,
+                sh_degree=degree, backgrounds=bgs,
+            )  # fmt: skip
+        n = g.opacities.shape[0]
+        rgb, alpha, meta = rasterize_fn(
+            g.means, g.quats, g.scales, g.opacities.expand(c, n), colors.expand(c, *colors.shape),
+            viewmats[:, None], Ks[:, None], width, height,
+            sh_degree=degree, backgrounds=None if bgs is None else bgs[:, None],
+        )  # fmt: skip
+        return rgb[:, 0], alpha[:, 0], meta

@@ -1,0 +1,153 @@
+"""Named presets: learning-rate sets (the paper's, 3D-GS / 4D-GS's) and one training config per dataset."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+from kgs4d.strategy import DefaultStrategy
+from kgs4d.train.config import LrSchedule, OptimConfig, TrainConfig
+
+__all__ = ["OPTIM_PRESETS", "PRESETS", "optim_preset", "preset"]
+
+
+def _paper_optim() -> OptimConfig:
+    """The paper (section 4.1): Adam, 1e-3 for Gaussian attributes, 5e-4 for the field, exponential decay."""
+    return OptimConfig()
+
+
+def _gs_optim() -> OptimConfig:
+    """3D-GS per-attribute rates with 4D-GS's deformation-network and grid rates."""
+    return OptimConfig(
+        means=LrSchedule(1.6e-4, 1.6e-6),
+        quats=LrSchedule(1e-3),
+        scales=LrSchedule(5e-3),
+        opacities=LrSchedule(5e-2),
+        sh0=LrSchedule(2.5e-3),
+        shN=LrSchedule(2.5e-3 / 20),
+        field=LrSchedule(1.6e-4, 1.6e-5),
+        grid=LrSchedule(1.6e-3, 1.6e-5),
+        scale_means_lr=True,
+    )
+
+
+def _fast_optim() -> OptimConfig:
+    """Larger rates for runs of a few hundred steps on tiny images (the built-in CPU presets)."""
+    return OptimConfig(
+        means=LrSchedule(4e-3, 4e-4),
+        quats=LrSchedule(5e-3),
+        scales=LrSchedule(1e-2),
+        opacities=LrSchedule(5e-2),
+        sh0=LrSchedule(1e-2),
+        shN=LrSchedule(5e-4),
+        field=LrSchedule(2e-3, 2e-4),
+        grid=LrSchedule(1e-2, 1e-3),
+    )
+
+
+OPTIM_PRESETS: dict[str, Callable[[], OptimConfig]] = {"3dgs": _gs_optim, "fast": _fast_optim, "paper": _paper_optim}
+"""Learning-rate presets by name."""
+
+_GPU_STRATEGY = DefaultStrategy(refine_start_iter=500, refine_stop_iter=15_000, max_gaussians=1_000_000)
+
+
+def _dnerf() -> TrainConfig:
+    """D-NeRF at 800x800 (the paper's protocol): 30k steps, 3k of them coarse, white background."""
+    return TrainConfig(iterations=30_000, coarse_iterations=3000, background="white", strategy=_GPU_STRATEGY)
+
+
+def _dnerf_cpu() -> TrainConfig:
+    """D-NeRF at 400x400 on a CPU in under an hour a scene: fewer steps and a tight Gaussian budget."""
+    return TrainConfig(
+        iterations=3000,
+        coarse_iterations=500,
+        background="white",
+        sh_degree=1,
+        sh_degree_interval=1000,
+        optim=_fast_optim(),
+        strategy=DefaultStrategy(
+            refine_start_iter=200, refine_stop_iter=2000, refine_every=100, reset_every=0, max_gaussians=20_000
+        ),
+        log_every=50,
+        checkpoint_every=500,
+    )
+
+
+def _hypernerf() -> TrainConfig:
+    """HyperNeRF: 40k steps (the paper), real images, no alpha."""
+    return TrainConfig(iterations=40_000, coarse_iterations=3000, background="black", strategy=_GPU_STRATEGY)
+
+
+def _colmap() -> TrainConfig:
+    """A COLMAP reconstruction of a video: 30k steps from the SfM points."""
+    return TrainConfig(iterations=30_000, coarse_iterations=3000, background="black", strategy=_GPU_STRATEGY)
+
+
+def _builtin() -> TrainConfig:
+    """The built-in scene on a 2-core CPU in about a minute: a few hundred steps, at most 3000 Gaussians."""
+    return TrainConfig(
+        iterations=600,
+        coarse_iterations=150,
+        background="white",
+        sh_degree=1,
+        sh_degree_interval=300,
+        init_points=1000,
+        optim=_fast_optim(),
+        strategy=DefaultStrategy(
+            refine_start_iter=100, refine_stop_iter=450, refine_every=50, reset_every=0, max_gaussians=3000
+        ),
+        log_every=25,
+        checkpoint_every=0,
+    )
+
+
+def _cpu_small() -> TrainConfig:
+    """A few dozen steps on tiny images: smoke tests and quick checks."""
+    return dataclasses.replace(
+        _builtin(),
+        iterations=40,
+        coarse_iterations=10,
+        init_points=200,
+        strategy=DefaultStrategy(
+            refine_start_iter=10, refine_stop_iter=35, refine_every=10, reset_every=0, max_gaussians=400
+        ),
+        log_every=10,
+    )
+
+
+PRESETS: dict[str, Callable[[], TrainConfig]] = {
+    "builtin": _builtin,
+    "colmap": _colmap,
+    "cpu-small": _cpu_small,
+    "dnerf": _dnerf,
+    "dnerf-cpu": _dnerf_cpu,
+    "hypernerf": _hypernerf,
+}
+"""Training presets by name."""
+
+
+def preset(name: str, **overrides: Any) -> TrainConfig:
+    """A named training preset, optionally with some fields replaced.
+
+    Args:
+        name: one of :data:`PRESETS`.
+        **overrides: fields of :class:`TrainConfig` to replace.
+
+    Returns:
+        The config.
+    """
+    if name not in PRESETS:
+        raise ValueError(f"unknown preset {name!r}; known presets: {sorted(PRESETS)}")
+    config = PRESETS[name]()
+    unknown = sorted(set(overrides) - {f.name for f in dataclasses.fields(TrainConfig)})
+    if unknown:
+        raise ValueError(f"unknown TrainConfig option(s) {unknown}")
+    return dataclasses.replace(config, **overrides) if overrides else config
+
+
+def optim_preset(name: str) -> OptimConfig:
+    """A named learning-rate preset (``paper``, ``3dgs``, ``fast``)."""
+    if name not in OPTIM_PRESETS:
+        raise ValueError(f"unknown optimiser preset {name!r}; known: {sorted(OPTIM_PRESETS)}")
+    return OPTIM_PRESETS[name]()

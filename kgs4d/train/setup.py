@@ -1,0 +1,86 @@
+"""Building a run's pieces from a scene and a config: initial Gaussians, the field, the scene scale."""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import torch
+
+from kgs4d.data import PointCloud, Scene
+from kgs4d.features.base import DeformationField
+
+__all__ = ["FieldFactory", "InitFn", "default_field_factory", "default_init_fn", "initial_points", "scene_scale"]
+
+FieldFactory = Callable[[str, tuple[torch.Tensor, torch.Tensor], Mapping[str, Any]], DeformationField | None]
+"""``(method, bounds, overrides) -> field`` (``None`` for static Gaussians)."""
+
+InitFn = Callable[[PointCloud, int, float], dict[str, torch.Tensor]]
+"""``(points, sh_degree, opacity) -> raw splats`` (the layout of :mod:`kgs4d.gaussians`)."""
+
+
+def default_field_factory(
+    method: str, bounds: tuple[torch.Tensor, torch.Tensor], overrides: Mapping[str, Any]
+) -> DeformationField | None:
+    """Build a field of the registry, :func:`kgs4d.features.make_field`, with a clear error for unknown names."""
+    from kgs4d import features
+
+    make_field = getattr(features, "make_field", None)
+    if make_field is None:
+        raise RuntimeError("kgs4d.features.make_field is not available in this install")
+    names = getattr(features, "FIELD_NAMES", None)
+    if names is not None and method not in names:
+        raise ValueError(f"unknown method {method!r}; known methods: {sorted(names)}")
+    try:
+        return make_field(method, bounds=bounds, **dict(overrides))
+    except KeyError as err:
+        raise ValueError(f"unknown method {method!r} ({err})") from err
+
+
+def default_init_fn(points: PointCloud, sh_degree: int, opacity: float) -> dict[str, torch.Tensor]:
+    """Initialise Gaussians from points with :func:`kgs4d.data.init_gaussians`."""
+    from kgs4d import data
+
+    init = getattr(data, "init_gaussians", None)
+    if init is None:
+        raise RuntimeError("kgs4d.data.init_gaussians is not available in this install")
+    return init(points, sh_degree=sh_degree, opacity=opacity)
+
+
+def initial_points(scene: Scene, n_random: int, budget: int, generator: torch.Generator) -> PointCloud:
+    """The scene's point cloud, or ``n_random`` uniform points in its bounds; subsampled to ``budget`` (if > 0).
+
+    Args:
+        scene: the scene.
+        n_random: points to draw when the scene has none.
+        budget: largest number of points (0 for no limit).
+        generator: random generator.
+
+    Returns:
+        The initial points.
+    """
+    if scene.points is not None and scene.points.points.shape[0] > 0:
+        pts, cols = scene.points.points.float(), scene.points.colors.float()
+    else:
+        lo, hi = (b.float() for b in scene.bounds)
+        pts = lo + (hi - lo) * torch.rand(n_random, 3, generator=generator)
+        cols = torch.rand(n_random, 3, generator=generator)
+    if budget > 0 and pts.shape[0] > budget:
+        keep = torch.randperm(pts.shape[0], generator=generator)[:budget].sort().values
+        pts, cols = pts[keep], cols[keep]
+    return PointCloud(points=pts, colors=cols)
+
+
+def scene_scale(scene: Scene) -> float:
+    """3D-GS's scene extent: 1.1 times the largest distance of a training camera from their centroid.
+
+    Scenes seen from (nearly) one place, such as monocular videos, fall back to half the diagonal of the bounds.
+    """
+    vms = torch.stack([f.viewmat.double() for f in scene.train])
+    centers = -(vms[:, :3, :3].transpose(-1, -2) @ vms[:, :3, 3:]).squeeze(-1)
+    radius = float((centers - centers.mean(0)).norm(dim=-1).max()) * 1.1
+    if radius < 1e-6:
+        lo, hi = scene.bounds
+        radius = float((hi.double() - lo.double()).norm()) / 2.0
+    return radius if math.isfinite(radius) and radius > 0 else 1.0

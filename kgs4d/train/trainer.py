@@ -1,0 +1,294 @@
+"""The training loop: coarse then fine stage, densification, skipping of non-finite steps, checkpoints."""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from pathlib import Path
+from typing import Any, TextIO
+
+import numpy as np
+import torch
+
+from kgs4d.data import Frame, Scene, background_color, frame_pixels
+from kgs4d.eval.metrics import psnr
+from kgs4d.train.config import TrainConfig
+from kgs4d.train.losses import photometric_loss
+from kgs4d.train.model import DynamicGaussians, RasterizeFn, default_rasterize_fn
+from kgs4d.train.optim import make_field_optimizer, make_splat_optimizers, set_learning_rates
+from kgs4d.train.progress import JsonlLog, ProgressBar
+from kgs4d.train.resources import peak_memory
+from kgs4d.train.sampler import ViewSampler
+from kgs4d.train.setup import (
+    FieldFactory,
+    InitFn,
+    default_field_factory,
+    default_init_fn,
+    initial_points,
+    scene_scale,
+)
+
+__all__ = ["Trainer", "frame_batch"]
+
+
+def frame_batch(frames: list[Frame], device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Cameras and times of frames: ``(viewmats [C, 4, 4], Ks [C, 3, 3], times [C])``."""
+    viewmats = torch.stack([f.viewmat for f in frames]).float().to(device)
+    Ks = torch.stack([f.K for f in frames]).float().to(device)
+    times = torch.tensor([f.time for f in frames], dtype=torch.float32, device=device)
+    return viewmats, Ks, times
+
+
+class Trainer:
+    """Trains canonical Gaussians and a deformation field on a scene.
+
+    Args:
+        scene: the scene (its ``train`` split is used).
+        config: the run's settings.
+        out_dir: folder of the JSONL log and checkpoints (``None``: nothing is written).
+        rasterize_fn: rasterizer with gsplat's signature (default: :func:`kgs4d.rasterize.rasterization`).
+        field_factory: builds the field of ``config.method`` (default: :func:`kgs4d.features.make_field`).
+        init_fn: initial raw Gaussians from points (default: :func:`kgs4d.data.init_gaussians`).
+        stream: where the progress bar goes (``None``: no bar).
+    """
+
+    def __init__(
+        self,
+        scene: Scene,
+        config: TrainConfig,
+        out_dir: Path | None = None,
+        *,
+        rasterize_fn: RasterizeFn | None = None,
+        field_factory: FieldFactory | None = None,
+        init_fn: InitFn | None = None,
+        stream: TextIO | None = None,
+    ) -> None:
+        if len(scene.train) == 0:
+            raise ValueError(f"{scene.root}: the scene has no training frames")
+        sizes = {(f.width, f.height) for f in scene.train}
+        if config.batch_size > 1 and len(sizes) > 1:
+            raise ValueError(f"{scene.root}: batch_size > 1 needs training frames of one size, got {sorted(sizes)}")
+        self.scene, self.config = scene, config
+        self.device = torch.device(config.device)
+        self.out_dir = None if out_dir is None else Path(out_dir)
+        self.rasterize_fn = rasterize_fn or default_rasterize_fn()
+        self.field_factory = field_factory or default_field_factory
+        self.generator = torch.Generator().manual_seed(config.seed)
+        with torch.random.fork_rng(devices=[]):
+            torch.manual_seed(config.seed)
+            points = initial_points(scene, config.init_points, config.strategy.max_gaussians, self.generator)
+            splats = (init_fn or default_init_fn)(points, config.sh_degree, config.init_opacity)
+            field = self.field_factory(config.method, scene.bounds, config.field_overrides)
+        self.model = DynamicGaussians(splats, field, config.sh_degree).to(self.device)
+        self.scene_scale = scene_scale(scene)
+        self._build_optimizers()
+        self.strategy = config.strategy
+        self.strategy.check_sanity(self.model.splats, self.optimizers)
+        self.strategy_state = self.strategy.initialize_state(self.scene_scale)
+        self.sampler = ViewSampler(len(scene.train), config.batch_size, config.seed)
+        self.step = 0
+        self.elapsed_s = 0.0
+        self.skipped_steps = 0
+        self.stream = stream
+        self.log = JsonlLog(self.out_dir / "train_log.jsonl") if self.out_dir is not None else None
+        self._pixels: dict[int, torch.Tensor] = {}
+
+    def _build_optimizers(self) -> None:
+        self.optimizers = make_splat_optimizers(self.model.splats, self.config.optim, self.scene_scale)
+        self.field_optimizer = make_field_optimizer(self.model.field, self.config.optim)
+
+    @property
+    def checkpoint_path(self) -> Path | None:
+        """Where checkpoints are written (``out_dir/checkpoint.pt``)."""
+        return None if self.out_dir is None else self.out_dir / "checkpoint.pt"
+
+    def active_sh_degree(self, step: int | None = None) -> int:
+        """SH degree in use at ``step``: raised by one every ``sh_degree_interval`` steps up to ``sh_degree``."""
+        s = self.step if step is None else step
+        return min(s // self.config.sh_degree_interval, self.config.sh_degree)
+
+    def _targets(self, idx: torch.Tensor, background: torch.Tensor) -> torch.Tensor:
+        out = []
+        for i in idx.tolist():
+            if i not in self._pixels:
+                pixels = np.ascontiguousarray(frame_pixels(self.scene.train[i]))
+                self._pixels[i] = torch.from_numpy(pixels).to(self.device)
+            px = self._pixels[i].float() / 255.0
+            rgb = px[..., :3]
+            if px.shape[-1] == 4:
+                rgb = rgb * px[..., 3:] + background * (1.0 - px[..., 3:])
+            out.append(rgb)
+        return torch.stack(out)
+
+    def train_step(self) -> dict[str, Any]:
+        """One optimisation step (or a logged skip when the loss or a gradient is not finite)."""
+        cfg, step = self.config, self.step
+        lr_means = set_learning_rates(
+            self.optimizers, self.field_optimizer, cfg.optim, self.scene_scale, step, cfg.iterations,
+            cfg.coarse_iterations,
+        )  # fmt: skip
+        fine = step >= cfg.coarse_iterations
+        idx = self.sampler.next()
+        frames = [self.scene.train[i] for i in idx.tolist()]
+        viewmats, Ks, times = frame_batch(frames, self.device)
+        bg = background_color(cfg.background, self.generator).to(self.device)
+        rgb, _, meta = self.model.render(
+            viewmats, Ks, times, frames[0].width, frames[0].height, self.rasterize_fn, bg,
+            sh_degree=self.active_sh_degree(step), use_field=fine,
+        )  # fmt: skip
+        target = self._targets(idx, bg)
+        loss = photometric_loss(rgb, target, cfg.ssim_lambda, cfg.ssim_variant)
+        if fine and self.model.field is not None:
+            loss = loss + self.model.field.regularization()
+        self.strategy.step_pre_backward(meta)
+        record = {"step": step + 1, "stage": "fine" if fine else "coarse", "lr_means": lr_means}
+        reason = self._backward(loss, fine)
+        if reason is not None:
+            self._skip(step, reason)
+            record.update(loss=float("nan"), psnr=float("nan"), skipped=reason)
+            self.step += 1
+            return record
+        edits = self.strategy.step_post_backward(
+            self.model.splats, self.optimizers, self.strategy_state, step, meta, generator=self.generator,
+            modules=[m for m in (self.model.field,) if m is not None],
+            module_optimizers=[o for o in (self.field_optimizer,) if o is not None],
+        )  # fmt: skip
+        self.step += 1
+        record.update(loss=float(loss.detach()), psnr=float(psnr(rgb.detach(), target).mean()), **edits)
+        return record
+
+    def _backward(self, loss: torch.Tensor, fine: bool) -> str | None:
+        """Backward and optimiser steps; the reason when the step must be skipped instead."""
+        if not bool(torch.isfinite(loss.detach()).item()):
+            self._zero_grad()
+            return "non-finite loss"
+        loss.backward()
+        params = [p for p in self.model.parameters() if p.grad is not None]
+        norms = torch.stack([torch.linalg.vector_norm(p.grad.detach()) for p in params if p.grad is not None])
+        if not bool(torch.isfinite(norms).all().item()):
+            self._zero_grad()
+            return "non-finite gradient"
+        field = self.model.field
+        if fine and field is not None and self.field_optimizer is not None and self.config.optim.field_grad_clip > 0:
+            torch.nn.utils.clip_grad_norm_(field.parameters(), self.config.optim.field_grad_clip)
+        for opt in self.optimizers.values():
+            opt.step()
+        if fine and self.field_optimizer is not None:
+            self.field_optimizer.step()
+        self._zero_grad()
+        return None
+
+    def _zero_grad(self) -> None:
+        for opt in self.optimizers.values():
+            opt.zero_grad(set_to_none=True)
+        if self.field_optimizer is not None:
+            self.field_optimizer.zero_grad(set_to_none=True)
+
+    def _skip(self, step: int, reason: str) -> None:
+        self.skipped_steps += 1
+        if self.log is not None:
+            self.log.write({"event": "skipped_step", "step": step + 1, "reason": reason})
+
+    def train(self, until: int | None = None) -> dict[str, Any]:
+        """Run steps until ``until`` (default: the configured iterations); checkpoint on schedule and on Ctrl-C.
+
+        Args:
+            until: step to stop at.
+
+        Returns:
+            The run's summary (see :meth:`summary`).
+        """
+        stop = self.config.iterations if until is None else min(until, self.config.iterations)
+        bar = ProgressBar(self.config.iterations, self.stream)
+        window_t, window_n = time.perf_counter(), 0
+        try:
+            while self.step < stop:
+                t0 = time.perf_counter()
+                record = self.train_step()
+                self.elapsed_s += time.perf_counter() - t0
+                window_n += 1
+                if self.step % self.config.log_every == 0 or self.step == stop:
+                    now = time.perf_counter()
+                    record.update(
+                        num_gaussians=self.model.num_gaussians, it_s=window_n / max(now - window_t, 1e-9),
+                        elapsed_s=self.elapsed_s,
+                    )  # fmt: skip
+                    window_t, window_n = now, 0
+                    self._report(bar, record)
+                every = self.config.checkpoint_every
+                if every > 0 and self.step % every == 0 and self.step < stop:
+                    self.save_checkpoint()
+        except KeyboardInterrupt:
+            bar.close()
+            self.save_checkpoint()
+            if self.log is not None:
+                self.log.write({"event": "interrupted", "step": self.step})
+            raise
+        bar.close()
+        self.save_checkpoint()
+        summary = self.summary()
+        if self.log is not None:
+            self.log.write({"event": "done" if self.step >= self.config.iterations else "paused", **summary})
+        return summary
+
+    def _report(self, bar: ProgressBar, record: dict[str, Any]) -> None:
+        bar.update(
+            self.step, loss=record["loss"], psnr=record["psnr"], gaussians=record["num_gaussians"],
+            it_s=record["it_s"],
+        )  # fmt: skip
+        if self.log is not None:
+            self.log.write(record)
+
+    def summary(self) -> dict[str, Any]:
+        """Time, memory, model size and Gaussian count of the run so far."""
+        return {
+            "step": self.step,
+            "train_time_s": self.elapsed_s,
+            "num_gaussians": self.model.num_gaussians,
+            "model_bytes": self.model.nbytes(),
+            "model_mb": self.model.nbytes() / 1e6,
+            "skipped_steps": self.skipped_steps,
+            **peak_memory(self.device),
+        }
+
+    def save_checkpoint(self, path: Path | None = None) -> Path | None:
+        """Write the full run state atomically (to :attr:`checkpoint_path` by default)."""
+        from kgs4d.train.state import checkpoint_payload
+
+        target = path or self.checkpoint_path
+        if target is None:
+            return None
+        from kgs4d.train.checkpoint import atomic_save
+
+        atomic_save(checkpoint_payload(self), target)
+        return target
+
+    @classmethod
+    def resume(
+        cls,
+        path: Path,
+        scene: Scene,
+        out_dir: Path | None = None,
+        iterations: int | None = None,
+        **kwargs: Any,
+    ) -> Trainer:
+        """Continue a run from its checkpoint, exactly as if it had never stopped.
+
+        Args:
+            path: the checkpoint.
+            scene: the same scene.
+            out_dir: folder of the log and checkpoints (default: the checkpoint's folder).
+            iterations: a new total number of steps (default: the checkpoint's).
+            **kwargs: ``rasterize_fn``, ``field_factory``, ``init_fn``, ``stream`` of :class:`Trainer`.
+
+        Returns:
+            A trainer at the checkpoint's step.
+        """
+        from kgs4d.train.state import load_checkpoint_payload, restore_state
+
+        payload, config = load_checkpoint_payload(path)
+        if iterations is not None:
+            config = dataclasses.replace(config, iterations=iterations)
+        trainer = cls(scene, config, out_dir or Path(path).parent, **kwargs)
+        restore_state(trainer, payload)
+        return trainer

@@ -1,0 +1,152 @@
+from __future__ import annotations
+
+import dataclasses
+import io
+
+import pytest
+import torch
+
+from kgs4d.train import CheckpointError, TrainConfig, Trainer, atomic_save, preset
+from tests.train.fake_raster import fake_rasterization
+
+
+def _params(trainer):
+    out = {f"splats.{k}": v.detach().clone() for k, v in trainer.model.splats.items()}
+    out.update({f"field.{k}": v.detach().clone() for k, v in trainer.model.field.state_dict().items()})
+    return out
+
+
+def test_training_improves_fit_and_logs(tmp_path, tiny_scene, tiny_config, injected):
+    stream = io.StringIO()
+    trainer = Trainer(tiny_scene, tiny_config, tmp_path, stream=stream, **injected)
+    field_before = {k: v.clone() for k, v in trainer.model.field.state_dict().items()}
+    trainer.train(until=tiny_config.coarse_iterations)
+    for k, v in trainer.model.field.state_dict().items():  # coarse stage: the field is not trained
+        assert torch.equal(v, field_before[k])
+    summary = trainer.train()
+    assert any(not torch.equal(v, field_before[k]) for k, v in trainer.model.field.state_dict().items())
+    records = trainer.log.read()
+    steps = [r for r in records if "loss" in r]
+    assert steps[0]["stage"] == "coarse" and steps[-1]["stage"] == "fine"
+    assert steps[-1]["psnr"] > steps[0]["psnr"]
+    assert records[-1]["event"] == "done" and records[-1]["num_gaussians"] == summary["num_gaussians"]
+    assert summary["num_gaussians"] <= tiny_config.strategy.max_gaussians
+    assert summary["num_gaussians"] != 100  # densification did something
+    assert summary["model_bytes"] > 0 and summary["peak_rss_mb"] > 0
+    assert "psnr" in stream.getvalue() and "it_s" in stream.getvalue()
+    assert (tmp_path / "checkpoint.pt").is_file()
+
+
+def test_same_seed_same_result(tiny_scene, tiny_config, injected):
+    cfg = dataclasses.replace(tiny_config, iterations=8)
+    a, b = Trainer(tiny_scene, cfg, **injected), Trainer(tiny_scene, cfg, **injected)
+    a.train()
+    b.train()
+    for k, v in _params(a).items():
+        assert torch.equal(v, _params(b)[k]), k
+
+
+def test_resume_equals_uninterrupted_run(tmp_path, tiny_scene, tiny_config, injected):
+    cfg = dataclasses.replace(tiny_config, batch_size=2, background="random")
+    full = Trainer(tiny_scene, cfg, tmp_path / "full", **injected)
+    full.train()
+    part = Trainer(tiny_scene, cfg, tmp_path / "part", **injected)
+    part.train(until=10)
+    ckpt = part.save_checkpoint()
+    del part
+    torch.manual_seed(1234)  # resuming restores the global RNG too
+    resumed = Trainer.resume(ckpt, tiny_scene, **injected)
+    assert resumed.step == 10
+    resumed.train()
+    a, b = _params(full), _params(resumed)
+    assert a.keys() == b.keys()
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+    for k, opt in full.optimizers.items():
+        sa = opt.state[full.model.splats[k]]
+        sb = resumed.optimizers[k].state[resumed.model.splats[k]]
+        assert torch.equal(sa["exp_avg"], sb["exp_avg"]) and torch.equal(sa["exp_avg_sq"], sb["exp_avg_sq"])
+
+
+def test_non_finite_steps_are_skipped_and_logged(tmp_path, tiny_scene, tiny_config, injected):
+    calls = {"n": 0}
+
+    def flaky(*args, **kwargs):
+        rgb, alpha, meta = fake_rasterization(*args, **kwargs)
+        calls["n"] += 1
+        if calls["n"] in (3, 4):
+            rgb = rgb * float("nan") if calls["n"] == 3 else rgb + 0.0 * meta["means2d"].sum() * float("inf")
+        return rgb, alpha, meta
+
+    cfg = dataclasses.replace(tiny_config, iterations=6, coarse_iterations=6)
+    trainer = Trainer(tiny_scene, cfg, tmp_path, **{**injected, "rasterize_fn": flaky})
+    trainer.train(until=2)
+    before = _params(trainer)
+    trainer.train_step()  # NaN loss
+    after = _params(trainer)
+    for k in before:
+        assert torch.equal(before[k], after[k])
+    trainer.train()
+    assert trainer.skipped_steps == 2
+    assert all(torch.isfinite(v).all() for v in _params(trainer).values())
+    reasons = [r["reason"] for r in trainer.log.read() if r.get("event") == "skipped_step"]
+    assert reasons == ["non-finite loss", "non-finite loss"] or "non-finite gradient" in reasons
+
+
+def test_ctrl_c_writes_checkpoint(tmp_path, tiny_scene, tiny_config, injected):
+    calls = {"n": 0}
+
+    def interrupted(*args, **kwargs):
+        calls["n"] += 1
+        if calls["n"] == 7:
+            raise KeyboardInterrupt
+        return fake_rasterization(*args, **kwargs)
+
+    trainer = Trainer(tiny_scene, tiny_config, tmp_path, **{**injected, "rasterize_fn": interrupted})
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train()
+    resumed = Trainer.resume(tmp_path / "checkpoint.pt", tiny_scene, **injected)
+    assert resumed.step == 6
+    assert any(r.get("event") == "interrupted" for r in resumed.log.read())
+
+
+def test_bad_checkpoints_give_clear_errors(tmp_path, tiny_scene, tiny_config, injected):
+    bad = tmp_path / "bad.pt"
+    bad.write_bytes(b"not a checkpoint at all")
+    with pytest.raises(CheckpointError, match="bad.pt.*corrupt"):
+        Trainer.resume(bad, tiny_scene, **injected)
+    with pytest.raises(CheckpointError, match="no such"):
+        Trainer.resume(tmp_path / "missing.pt", tiny_scene, **injected)
+    cfg = dataclasses.replace(tiny_config, iterations=2, coarse_iterations=1)
+    trainer = Trainer(tiny_scene, cfg, tmp_path, **injected)
+    trainer.train()
+    good = tmp_path / "checkpoint.pt"
+    payload = torch.load(good, weights_only=True)
+    atomic_save({**payload, "kgs4d_version": "0.0.1"}, tmp_path / "old.pt")
+    with pytest.raises(CheckpointError, match="0.0.1"):
+        Trainer.resume(tmp_path / "old.pt", tiny_scene, **injected)
+    atomic_save({**payload, "format": 99}, tmp_path / "future.pt")
+    with pytest.raises(CheckpointError, match="format 99"):
+        Trainer.resume(tmp_path / "future.pt", tiny_scene, **injected)
+    truncated = tmp_path / "truncated.pt"
+    truncated.write_bytes(good.read_bytes()[:200])
+    with pytest.raises(CheckpointError, match="corrupt"):
+        Trainer.resume(truncated, tiny_scene, **injected)
+
+
+def test_invalid_configs_and_presets():
+    with pytest.raises(ValueError, match="coarse_iterations"):
+        TrainConfig(iterations=10, coarse_iterations=20)
+    with pytest.raises(ValueError, match="batch_size"):
+        TrainConfig(batch_size=0)
+    with pytest.raises(ValueError, match="unknown preset 'nope'"):
+        preset("nope")
+    with pytest.raises(ValueError, match="unknown TrainConfig option"):
+        preset("builtin", learning_rate=1.0)
+    for name in ("dnerf", "dnerf-cpu", "hypernerf", "colmap", "builtin", "cpu-small"):
+        assert isinstance(preset(name), TrainConfig)
+
+
+def test_unknown_method_is_a_clear_error(tiny_scene, tiny_config, injected):
+    with pytest.raises(ValueError, match="unknown method 'nope'"):
+        Trainer(tiny_scene, dataclasses.replace(tiny_config, method="nope"), **injected)
