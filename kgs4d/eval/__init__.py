@@ -13,17 +13,23 @@ from kgs4d.eval.metrics import (
     ssim_kornia,
     to_bchw,
 )
+from kgs4d.eval.runner import METRIC_KEYS, evaluate, markdown_table, render_frames, write_report
 
 __all__ = [
+    "METRIC_KEYS",
     "MS_SSIM_WEIGHTS",
     "LpipsScorer",
     "LpipsUnavailableError",
+    "evaluate",
     "lpips_status",
+    "markdown_table",
     "ms_ssim",
     "psnr",
     "quantize_8bit",
+    "render_frames",
     "ssim_3dgs",
     "ssim_3dgs_map",
     "ssim_kornia",
     "to_bchw",
+    "write_report",
 ]

@@ -63,9 +63,10 @@ def initial_points(scene: Scene, n_random: int, budget: int, generator: torch.Ge
     if scene.points is not None and scene.points.points.shape[0] > 0:
         pts, cols = scene.points.points.float(), scene.points.colors.float()
     else:
-        lo, hi = (b.float() for b in scene.bounds)
-        pts = lo + (hi - lo) * torch.rand(n_random, 3, generator=generator)
-        cols = torch.rand(n_random, 3, generator=generator)
+        from kgs4d.data import random_points
+
+        cloud = random_points((scene.bounds[0].float().cpu(), scene.bounds[1].float().cpu()), n_random, generator)
+        pts, cols = cloud.points, cloud.colors
     if budget > 0 and pts.shape[0] > budget:
         keep = torch.randperm(pts.shape[0], generator=generator)[:budget].sort().values
         pts, cols = pts[keep], cols[keep]

@@ -7,7 +7,7 @@ import pytest
 from kgs4d.strategy import DefaultStrategy
 from kgs4d.train import preset
 from tests.train.fake_raster import fake_rasterization
-from tests.train.fakes import fake_field_factory, fake_init, make_scene
+from tests.train.fakes import fake_field_factory, make_scene
 
 
 @pytest.fixture(scope="session")
@@ -35,4 +35,4 @@ def tiny_config():
 
 @pytest.fixture
 def injected():
-    return {"rasterize_fn": fake_rasterization, "field_factory": fake_field_factory, "init_fn": fake_init}
+    return {"rasterize_fn": fake_rasterization, "field_factory": fake_field_factory}

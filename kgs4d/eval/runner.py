@@ -1,0 +1,160 @@
+"""The evaluation protocol: render a split, score 8-bit images, time the renders, write JSON and markdown."""
+
+from __future__ import annotations
+
+import json
+import statistics
+import time
+from collections.abc import Mapping, Sequence
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import torch
+
+from kgs4d.data import Frame, Scene, background_color, frame_rgb
+from kgs4d.eval.lpips_metric import LpipsScorer, lpips_status
+from kgs4d.eval.metrics import ms_ssim, psnr, quantize_8bit, ssim_3dgs, ssim_kornia
+
+__all__ = ["METRIC_KEYS", "evaluate", "markdown_table", "render_frames", "write_report"]
+
+METRIC_KEYS = ("psnr", "ssim", "ssim_kornia", "ms_ssim", "lpips")
+"""Per-view metrics: ``ssim`` is the 3D-GS variant (comparable with the paper), ``ssim_kornia`` Kornia's."""
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+@torch.no_grad()
+def render_frames(
+    model: Any, frames: Sequence[Frame], rasterize_fn: Any, background: torch.Tensor
+) -> list[tuple[torch.Tensor, float]]:
+    """Render each frame at its camera and time; returns ``(colors [H, W, 3], seconds)`` per frame."""
+    device = next(model.parameters()).device
+    out = []
+    for f in frames:
+        vm = f.viewmat[None].float().to(device)
+        K = f.K[None].float().to(device)
+        t = torch.tensor([f.time], dtype=torch.float32, device=device)
+        _sync(device)
+        t0 = time.perf_counter()
+        rgb, _, _ = model.render(vm, K, t, f.width, f.height, rasterize_fn, background.to(device))
+        _sync(device)
+        out.append((rgb[0].clamp(0.0, 1.0), time.perf_counter() - t0))
+    return out
+
+
+def evaluate(
+    model: Any,
+    scene: Scene,
+    rasterize_fn: Any,
+    split: str = "test",
+    background: str = "white",
+    lpips_net: str = "vgg",
+    warmup: int = 2,
+    out_dir: Path | None = None,
+) -> dict[str, Any]:
+    """Score a model on a split by the D-NeRF protocol: white background, 8-bit images, per-view means.
+
+    Render FPS is one over the median time of rendering one view (deformation plus rasterization, no scoring),
+    measured after ``warmup`` untimed renders. LPIPS is scored only when available offline (see
+    :func:`kgs4d.eval.lpips_status`); otherwise it is ``None`` with the reason in ``lpips_note``.
+
+    Args:
+        model: a :class:`kgs4d.train.DynamicGaussians`.
+        scene: the scene.
+        rasterize_fn: the rasterizer.
+        split: ``"test"``, ``"val"`` or ``"train"``.
+        background: background of renders and ground truth.
+        lpips_net: LPIPS backbone.
+        warmup: untimed renders before timing.
+        out_dir: folder for the renders as PNGs (``None``: not written).
+
+    Returns:
+        ``{"split", "n_views", "psnr", "ssim", "ssim_kornia", "ms_ssim", "lpips", "fps", "render_ms_median",
+        "num_gaussians", "storage_mb", "per_view": [...], "lpips_note"}``.
+    """
+    frames = list(getattr(scene, split))
+    if not frames:
+        raise ValueError(f"{scene.root}: the {split!r} split is empty")
+    bg = background_color(background)  # type: ignore[arg-type]
+    device = next(model.parameters()).device
+    render_frames(model, frames[: max(warmup, 0)], rasterize_fn, bg)
+    renders = render_frames(model, frames, rasterize_fn, bg)
+    ok, note = lpips_status(lpips_net)
+    scorer = LpipsScorer(lpips_net, device) if ok else None
+    per_view = []
+    for i, (f, (rgb, _)) in enumerate(zip(frames, renders, strict=True)):
+        pred = quantize_8bit(rgb)[None]
+        gt = quantize_8bit(frame_rgb(f, bg.to(device)))[None]
+        row = {
+            "view": i,
+            "time": f.time,
+            "psnr": float(psnr(pred, gt)[0]),
+            "ssim": float(ssim_3dgs(pred, gt)[0]),
+            "ssim_kornia": float(ssim_kornia(pred, gt)[0]),
+            "ms_ssim": float(ms_ssim(pred, gt)[0]),
+            "lpips": None if scorer is None else float(scorer(pred, gt)[0]),
+        }
+        per_view.append(row)
+        if out_dir is not None:
+            _save_png(pred[0], Path(out_dir) / f"{split}_{i:03d}.png")
+    median = statistics.median(s for _, s in renders)
+    result: dict[str, Any] = {"split": split, "n_views": len(frames)}
+    for key in METRIC_KEYS:
+        values = [r[key] for r in per_view if r[key] is not None]
+        result[key] = float(np.mean(values)) if values else None
+    result.update(
+        fps=1.0 / median if median > 0 else None,
+        render_ms_median=median * 1e3,
+        num_gaussians=int(model.num_gaussians),
+        storage_mb=model.nbytes() / 1e6,
+        lpips_note=note,
+        per_view=per_view,
+    )
+    return result
+
+
+def _save_png(rgb: torch.Tensor, path: Path) -> None:
+    from PIL import Image
+
+    path.parent.mkdir(parents=True, exist_ok=True)
+    Image.fromarray((rgb.detach().cpu().numpy() * 255.0).round().astype(np.uint8)).save(path)
+
+
+_COLUMNS = (
+    ("method", "method", "{}"),
+    ("psnr", "PSNR", "{:.2f}"),
+    ("ssim", "SSIM (3D-GS)", "{:.4f}"),
+    ("ssim_kornia", "SSIM (kornia)", "{:.4f}"),
+    ("ms_ssim", "MS-SSIM", "{:.4f}"),
+    ("lpips", "LPIPS", "{:.4f}"),
+    ("train_time_s", "train time (s)", "{:.1f}"),
+    ("fps", "FPS", "{:.1f}"),
+    ("num_gaussians", "Gaussians", "{}"),
+    ("storage_mb", "storage (MB)", "{:.2f}"),
+    ("peak_rss_mb", "peak RSS (MB)", "{:.0f}"),
+)
+
+
+def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
+    """A markdown table of result rows (missing values shown as ``n/a``)."""
+    head = "| " + " | ".join(title for _, title, _ in _COLUMNS) + " |"
+    sep = "|" + "|".join("---" for _ in _COLUMNS) + "|"
+    lines = [head, sep]
+    for row in rows:
+        cells = [fmt.format(row[key]) if row.get(key) is not None else "n/a" for key, _, fmt in _COLUMNS]
+        lines.append("| " + " | ".join(cells) + " |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(result: Mapping[str, Any], out_dir: Path, name: str = "metrics") -> tuple[Path, Path]:
+    """Write ``{name}.json`` and ``{name}.md`` (a one-row table) into ``out_dir``."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    json_path, md_path = out_dir / f"{name}.json", out_dir / f"{name}.md"
+    json_path.write_text(json.dumps(result, indent=2))
+    md_path.write_text(markdown_table([result]))
+    return json_path, md_path
