@@ -1,0 +1,94 @@
+"""The full model in one file (Gaussians, field name, config and weights, training config, kgs4d version)."""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+import torch
+
+from kgs4d import __version__
+from kgs4d.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, atomic_save, load_checked
+from kgs4d.train.config import TrainConfig, config_from_dict, config_to_dict
+from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians
+from kgs4d.train.setup import FieldFactory, default_field_factory
+
+__all__ = ["gaussians_at", "load_model", "save_model"]
+
+
+def save_model(
+    model: DynamicGaussians, config: TrainConfig, bounds: tuple[torch.Tensor, torch.Tensor], path: Path
+) -> Path:
+    """Write a trained model to one file that :func:`load_model` restores exactly.
+
+    Args:
+        model: the model.
+        config: its training config (the field is rebuilt from ``config.method`` and ``config.field_overrides``).
+        bounds: the scene bounds the field was built with.
+        path: the file (written atomically).
+
+    Returns:
+        ``path``.
+    """
+    payload = {
+        "kind": "model",
+        "format": CHECKPOINT_FORMAT,
+        "kgs4d_version": __version__,
+        "method": config.method,
+        "field_overrides": dict(config.field_overrides),
+        "bounds": [b.detach().cpu() for b in bounds],
+        "sh_degree": model.sh_degree,
+        "config": config_to_dict(config),
+        "splats": {k: v.detach().cpu() for k, v in model.splats.items()},
+        "field": None if model.field is None else {k: v.cpu() for k, v in model.field.state_dict().items()},
+    }
+    atomic_save(payload, Path(path))
+    return Path(path)
+
+
+def load_model(
+    path: Path, field_factory: FieldFactory | None = None, device: torch.device | str = "cpu"
+) -> tuple[DynamicGaussians, TrainConfig, tuple[torch.Tensor, torch.Tensor]]:
+    """Load a model file written by :func:`save_model`.
+
+    Args:
+        path: the file.
+        field_factory: builds the field by name (default: the registry of :mod:`kgs4d.features`).
+        device: device of the loaded model.
+
+    Returns:
+        ``(model, config, bounds)``.
+
+    Raises:
+        CheckpointError: a missing, corrupt or foreign file, or one of an unsupported format.
+    """
+    payload = load_checked(Path(path), "model", strict_version=False)
+    try:
+        config = config_from_dict(payload["config"])
+        bounds = (payload["bounds"][0], payload["bounds"][1])
+        field = (field_factory or default_field_factory)(payload["method"], bounds, payload["field_overrides"])
+        model = DynamicGaussians({k: payload["splats"][k] for k in SPLAT_KEYS}, field, int(payload["sh_degree"]))
+        if field is not None:
+            _load_field(field, payload)
+    except (KeyError, TypeError, RuntimeError) as err:
+        raise CheckpointError(f"{path}: model file is incomplete or does not match its field ({err})") from err
+    return model.to(device), config, bounds
+
+
+def _load_field(field: Any, payload: dict[str, Any]) -> None:
+    if payload["field"] is None:
+        raise CheckpointError(f"the model file has no weights for its {payload['method']!r} field")
+    remap = getattr(field, "remap", None)
+    if callable(remap):  # per-Gaussian field state: resize to the file's N before loading
+        remap(torch.zeros(payload["splats"]["means"].shape[0], dtype=torch.long))
+    field.load_state_dict(payload["field"])
+
+
+@torch.no_grad()
+def gaussians_at(model: DynamicGaussians, t: float | None) -> dict[str, torch.Tensor]:
+    """Raw Gaussians at time ``t`` (canonical ones for ``None``), ready for :func:`write_gaussian_ply`."""
+    if t is None or model.field is None:
+        return {k: v.detach() for k, v in model.splats.items()}
+    times = torch.tensor([float(t)], device=model.splats["means"].device)
+    raw = model.raw_at(times)
+    return {k: (v[0] if k in ("means", "quats", "scales") else v).detach() for k, v in raw.items()}

@@ -1,0 +1,97 @@
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from kgs4d.export import (
+    gaussian_ply_properties,
+    gaussians_at,
+    load_model,
+    read_gaussian_ply,
+    save_model,
+    write_gaussian_ply,
+)
+from kgs4d.train import CheckpointError, Trainer
+from tests.train.fake_raster import fake_rasterization
+from tests.train.fakes import fake_field_factory
+
+
+def _splats(n=5, degree=2):
+    g = torch.Generator().manual_seed(0)
+    k = (degree + 1) ** 2
+    return {
+        "means": torch.randn(n, 3, generator=g),
+        "quats": torch.randn(n, 4, generator=g),
+        "scales": torch.randn(n, 3, generator=g),
+        "opacities": torch.randn(n, generator=g),
+        "sh0": torch.randn(n, 1, 3, generator=g),
+        "shN": torch.randn(n, k - 1, 3, generator=g),
+    }
+
+
+def test_ply_round_trip_and_3dgs_layout(tmp_path):
+    splats = _splats()
+    path = write_gaussian_ply(splats, tmp_path / "g.ply")
+    back = read_gaussian_ply(path)
+    for k, v in splats.items():
+        torch.testing.assert_close(back[k], v, rtol=0, atol=0)
+    raw = path.read_bytes()
+    header = raw[: raw.index(b"end_header\n")].decode()
+    assert "format binary_little_endian 1.0" in header and "element vertex 5" in header
+    names = [line.split()[-1] for line in header.splitlines() if line.startswith("property")]
+    assert names == gaussian_ply_properties(8)
+    assert names[:9] == ["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+    assert names[-8:] == ["opacity", "scale_0", "scale_1", "scale_2", "rot_0", "rot_1", "rot_2", "rot_3"]
+    # channel-major f_rest: f_rest_1 is red's second coefficient, f_rest_8 is green's first
+    import numpy as np
+
+    body = np.frombuffer(raw[raw.index(b"end_header\n") + 11 :], dtype="<f4").reshape(5, -1)
+    assert body[0, 9 + 1] == splats["shN"][0, 1, 0].item()
+    assert body[0, 9 + 8] == splats["shN"][0, 0, 1].item()
+    assert np.all(body[:, 3:6] == 0)
+
+
+def test_ply_reader_errors(tmp_path):
+    bad = tmp_path / "bad.ply"
+    bad.write_bytes(b"hello")
+    with pytest.raises(ValueError, match="bad.ply: not a PLY"):
+        read_gaussian_ply(bad)
+    path = write_gaussian_ply(_splats(), tmp_path / "t.ply")
+    (tmp_path / "cut.ply").write_bytes(path.read_bytes()[:-10])
+    with pytest.raises(ValueError, match="truncated"):
+        read_gaussian_ply(tmp_path / "cut.ply")
+
+
+def test_model_file_round_trip_renders_the_same(tmp_path, tiny_scene, tiny_config, injected):
+    cfg = dataclasses.replace(tiny_config, iterations=8, coarse_iterations=2)
+    trainer = Trainer(tiny_scene, cfg, **injected)
+    trainer.train()
+    with torch.no_grad():
+        trainer.model.field.net[2].weight.add_(0.1)  # a field that really moves the Gaussians
+    path = save_model(trainer.model, cfg, tiny_scene.bounds, tmp_path / "model.kgs4d")
+    model, config, _ = load_model(path, field_factory=fake_field_factory)
+    assert config == cfg
+    for t in (0.0, 0.37, 1.0):
+        a, b = gaussians_at(trainer.model, t), gaussians_at(model, t)
+        for k in a:
+            assert torch.equal(a[k], b[k]), k
+    assert not torch.equal(gaussians_at(model, 0.9)["means"], gaussians_at(model, None)["means"])
+    f = tiny_scene.test[0]
+    args = (f.viewmat[None], f.K[None], torch.tensor([f.time]), f.width, f.height, fake_rasterization)
+    with torch.no_grad():
+        assert torch.equal(trainer.model.render(*args)[0], model.render(*args)[0])
+    ply = write_gaussian_ply(gaussians_at(model, 0.5), tmp_path / "t05.ply")
+    torch.testing.assert_close(read_gaussian_ply(ply)["means"], gaussians_at(model, 0.5)["means"])
+
+
+def test_model_file_errors(tmp_path, tiny_scene, tiny_config, injected):
+    with pytest.raises(CheckpointError, match="no such model"):
+        load_model(tmp_path / "none.kgs4d")
+    trainer = Trainer(
+        tiny_scene, dataclasses.replace(tiny_config, iterations=1, coarse_iterations=0), tmp_path, **injected
+    )
+    trainer.train()
+    with pytest.raises(CheckpointError, match="not a kgs4d model"):
+        load_model(tmp_path / "checkpoint.pt", field_factory=fake_field_factory)
