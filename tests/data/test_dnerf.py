@@ -101,3 +101,13 @@ def test_bad_downscale_is_rejected(tmp_path, bad):
     root = write_dnerf(tmp_path / "scene")
     with pytest.raises(ValueError, match="downscale"):
         load_dnerf(root, downscale=bad)
+
+
+def test_downscale_of_odd_sizes_scales_K_by_the_size_ratio(tmp_path):
+    root = write_dnerf(tmp_path / "scene", width=9, height=7)
+    full, half = load_dnerf(root), load_dnerf(root, downscale=2)
+    frame = half.train[0]
+    assert (frame.width, frame.height) == (4, 3) and frame.image.shape == (3, 4, 4)
+    torch.testing.assert_close(frame.K[0], full.train[0].K[0] * 4 / 9)
+    torch.testing.assert_close(frame.K[1], full.train[0].K[1] * 3 / 7)
+    assert frame.K[0, 2].item() == pytest.approx(2.0) and frame.K[1, 2].item() == pytest.approx(1.5)  # centres
