@@ -52,7 +52,7 @@ def evaluate(
     rasterize_fn: Any,
     split: str = "test",
     background: str = "white",
-    lpips_net: str = "vgg",
+    lpips_net: str | None = "vgg",
     warmup: int = 2,
     out_dir: Path | None = None,
 ) -> dict[str, Any]:
@@ -68,7 +68,7 @@ def evaluate(
         rasterize_fn: the rasterizer.
         split: ``"test"``, ``"val"`` or ``"train"``.
         background: background of renders and ground truth.
-        lpips_net: LPIPS backbone.
+        lpips_net: LPIPS backbone, or ``None`` not to score LPIPS.
         warmup: untimed renders before timing.
         out_dir: folder for the renders as PNGs (``None``: not written).
 
@@ -83,8 +83,8 @@ def evaluate(
     device = next(model.parameters()).device
     render_frames(model, frames[: max(warmup, 0)], rasterize_fn, bg)
     renders = render_frames(model, frames, rasterize_fn, bg)
-    ok, note = lpips_status(lpips_net)
-    scorer = LpipsScorer(lpips_net, device) if ok else None
+    ok, note = lpips_status(lpips_net) if lpips_net is not None else (False, "LPIPS not requested")
+    scorer = LpipsScorer(lpips_net, device) if ok and lpips_net is not None else None
     per_view = []
     for i, (f, (rgb, _)) in enumerate(zip(frames, renders, strict=True)):
         pred = quantize_8bit(rgb)[None]

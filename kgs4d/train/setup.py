@@ -29,13 +29,15 @@ def default_field_factory(
     make_field = getattr(features, "make_field", None)
     if make_field is None:
         raise RuntimeError("kgs4d.features.make_field is not available in this install")
-    names = getattr(features, "FIELD_NAMES", None)
+    names = getattr(features, "FIELDS", None)
     if names is not None and method not in names:
         raise ValueError(f"unknown method {method!r}; known methods: {sorted(names)}")
     try:
         return make_field(method, bounds=bounds, **dict(overrides))
     except KeyError as err:
         raise ValueError(f"unknown method {method!r} ({err})") from err
+    except TypeError as err:
+        raise ValueError(f"invalid field options for method {method!r}: {err}") from err
 
 
 def default_init_fn(points: PointCloud, sh_degree: int, opacity: float) -> dict[str, torch.Tensor]:

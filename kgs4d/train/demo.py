@@ -1,0 +1,139 @@
+"""The demo: generate the built-in scene, train the hybrid field and a baseline, evaluate, render and chart."""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TextIO
+
+import torch
+
+from kgs4d.data import BuiltinSceneConfig, Scene, background_color, load_scene, make_builtin_scene
+from kgs4d.eval.chart import quality_time_chart
+from kgs4d.eval.runner import evaluate, markdown_table, render_frames, write_report
+from kgs4d.export.model_file import save_model
+from kgs4d.export.video import orbit_frames, write_gif
+from kgs4d.train.model import RasterizeFn
+from kgs4d.train.presets import preset
+from kgs4d.train.setup import FieldFactory
+from kgs4d.train.trainer import Trainer
+
+__all__ = ["DemoConfig", "run_demo"]
+
+
+@dataclass(frozen=True)
+class DemoConfig:
+    """Settings of the demo (sized to finish in a few minutes on a 2-core CPU).
+
+    Attributes:
+        methods: the fields compared (the first is the paper's).
+        resolution: image side of the generated scene.
+        n_train: training views.
+        n_test: test views.
+        iterations: training steps per method (a quarter of them coarse).
+        chart_points: test evaluations along training, for the quality-time chart.
+        gif_frames: frames of each method's novel-view video (orbit with a time sweep).
+        seed: seed of the scene and of training.
+    """
+
+    methods: tuple[str, ...] = ("hybrid", "hexplane")
+    resolution: int = 64
+    n_train: int = 40
+    n_test: int = 6
+    iterations: int = 200
+    chart_points: int = 4
+    gif_frames: int = 24
+    seed: int = 0
+
+
+def _train_one(
+    scene: Scene, method: str, config: DemoConfig, out: Path, kwargs: dict[str, Any]
+) -> tuple[Trainer, list[tuple[float, float]]]:
+    cfg = dataclasses.replace(
+        preset("builtin"), method=method, iterations=config.iterations, coarse_iterations=config.iterations // 4,
+        seed=config.seed,
+    )  # fmt: skip
+    trainer = Trainer(scene, cfg, out, **kwargs)
+    curve = []
+    stops = [round(config.iterations * (i + 1) / config.chart_points) for i in range(config.chart_points)]
+    for stop in stops:
+        trainer.train(until=stop)
+        score = evaluate(trainer.model, scene, trainer.rasterize_fn, warmup=0, lpips_net=None)
+        curve.append((trainer.elapsed_s, float(score["psnr"])))
+    return trainer, curve
+
+
+def run_demo(
+    out: Path,
+    config: DemoConfig = DemoConfig(),  # noqa: B008
+    *,
+    rasterize_fn: RasterizeFn | None = None,
+    field_factory: FieldFactory | None = None,
+    stream: TextIO | None = None,
+) -> dict[str, Any]:
+    """Run the demo and write everything under ``out``.
+
+    Writes ``scene/`` (the generated D-NeRF-format scene), ``<method>/`` (log, checkpoint, ``model.kgs4d``,
+    test renders, ``orbit.gif``, ``metrics.json``/``.md``), ``metrics.md`` / ``metrics.json`` (both methods),
+    ``quality_vs_time.png`` and ``demo.json`` (wall time of the whole demo).
+
+    Args:
+        out: output folder.
+        config: the demo's settings.
+        rasterize_fn: rasterizer (default: kgs4d's).
+        field_factory: field builder (default: the registry).
+        stream: where progress goes.
+
+    Returns:
+        ``{"rows": [...], "curves": {...}, "wall_time_s": ...}``.
+    """
+    start = time.perf_counter()
+    out = Path(out)
+    scene_cfg = BuiltinSceneConfig(
+        seed=config.seed, resolution=config.resolution, n_train=config.n_train, n_val=1, n_test=config.n_test
+    )
+    _say(stream, f"generating the built-in scene ({config.resolution}x{config.resolution}) in {out / 'scene'}")
+    scene = load_scene(make_builtin_scene(out / "scene", scene_cfg))
+    kwargs: dict[str, Any] = {"rasterize_fn": rasterize_fn, "field_factory": field_factory, "stream": stream}
+    rows, curves = [], {}
+    for method in config.methods:
+        _say(stream, f"training {method} for {config.iterations} steps")
+        trainer, curve = _train_one(scene, method, config, out / method, kwargs)
+        result = evaluate(trainer.model, scene, trainer.rasterize_fn, out_dir=out / method / "renders")
+        row = {"method": method, **trainer.summary(), **{k: v for k, v in result.items() if k != "per_view"}}
+        write_report({**row, "per_view": result["per_view"]}, out / method)
+        save_model(trainer.model, trainer.config, scene.bounds, out / method / "model.kgs4d")
+        _orbit_gif(trainer, scene, config.gif_frames, out / method / "orbit.gif")
+        rows.append(row)
+        curves[method] = curve
+    (out / "metrics.md").write_text(markdown_table(rows))
+    (out / "metrics.json").write_text(json.dumps(rows, indent=2))
+    quality_time_chart(curves, out / "quality_vs_time.png")
+    wall = time.perf_counter() - start
+    summary = {"rows": rows, "curves": curves, "wall_time_s": wall}
+    (out / "demo.json").write_text(json.dumps(summary, indent=2))
+    _say(stream, f"demo done in {wall:.0f} s: {out / 'metrics.md'}\n" + markdown_table(rows))
+    return summary
+
+
+def _orbit_gif(trainer: Trainer, scene: Scene, n: int, path: Path) -> None:
+    frames = orbit_frames(scene, n)
+    with torch.no_grad():
+        renders = render_frames(trainer.model, frames, trainer.rasterize_fn, background_color("white"))
+    images = [rgb for rgb, _ in renders]
+    write_gif(images, path)
+
+
+def _say(stream: TextIO | None, text: str) -> None:
+    if stream is not None:
+        stream.write(text + "\n")
+        stream.flush()
+
+
+def demo_methods(text: str) -> Sequence[str]:
+    """Parse a comma-separated list of method names."""
+    return tuple(m.strip() for m in text.split(",") if m.strip())
