@@ -1,0 +1,90 @@
+from __future__ import annotations
+
+import pytest
+import torch
+
+from kgs4d.rasterize import rasterization
+
+from .conftest import cast, random_scene, safe_scene
+from .reference import reference_rasterization
+
+W, H = 23, 19
+
+
+def _grads(fn, scene, cot_c, cot_a, **options):
+    out_c, out_a = fn(**scene, width=W, height=H, **options)[:2]
+    loss = (out_c * cot_c.to(out_c)).sum() + (out_a * cot_a.to(out_a)).sum()
+    return torch.autograd.grad(loss, list(scene.values()), allow_unused=True)
+
+
+def _compare(scene, ref, dtype, device, **options):
+    g = torch.Generator().manual_seed(0)
+    cot_c = torch.randn(ref[0].shape, generator=g, dtype=torch.float64)
+    cot_a = torch.randn(ref[1].shape, generator=g, dtype=torch.float64)
+    ours = _grads(rasterization, cast(scene, dtype, device, True), cot_c.to(device), cot_a.to(device), **options)
+    theirs = _grads(reference_rasterization, cast(scene, torch.float64, "cpu", True), cot_c, cot_a, **options)
+    for name, a, b in zip(scene, ours, theirs, strict=True):
+        if b is None:  # colours and backgrounds are unused in the depth-only modes
+            assert name in ("colors", "backgrounds") and options.get("render_mode") in ("D", "ED")
+            assert a is None or float(a.abs().max()) == 0.0
+            continue
+        a = a.cpu().double()
+        scale = float(b.abs().max())
+        assert scale > 0, name
+        rtol, atol = (1e-5, 1e-7 * scale) if dtype == torch.float64 else (1e-4, 1e-4 * scale)
+        torch.testing.assert_close(a, b, rtol=rtol, atol=atol, msg=lambda m, n=name: f"{n}: {m}")
+
+
+@pytest.mark.parametrize("seed", range(3))
+def test_gradients_match_reference(seed, dtype, device):
+    scene, ref = safe_scene(20 * seed + 1, n=24, c=2, backgrounds=True)
+    _compare(scene, ref, dtype, device)
+
+
+@pytest.mark.parametrize("sh_degree", [1, 3])
+def test_sh_gradients_match_reference(sh_degree, dtype, device):
+    scene, ref = safe_scene(80, n=16, sh_degree=sh_degree, options={"sh_degree": sh_degree})
+    _compare(scene, ref, dtype, device, sh_degree=sh_degree)
+
+
+@pytest.mark.parametrize(
+    "options",
+    [{"render_mode": "RGB+ED"}, {"render_mode": "D"}, {"rasterize_mode": "antialiased", "radius_mode": "opacity"}],
+)
+def test_mode_gradients_match_reference(options, device):
+    scene, ref = safe_scene(90, n=16, batch=(1, 2), backgrounds=True, options=options)
+    _compare(scene, ref, torch.float64, device, **options)
+
+
+NAMES = ["means", "quats", "scales", "opacities", "colors", "viewmats", "backgrounds"]
+
+
+@pytest.mark.parametrize("name", NAMES + ["sh"])
+def test_gradcheck(name):
+    w, h = 9, 7
+    sh = 2 if name == "sh" else None
+    scene, _ = safe_scene(
+        5, min_margin=1e-3, n=5, width=w, height=h, sh_degree=sh, backgrounds=True, scale_range=(0.1, 0.3)
+    )
+    key = "colors" if name == "sh" else name
+    fixed = {k: v for k, v in scene.items() if k != key}
+
+    def fn(x):
+        c, a, _ = rasterization(**fixed, **{key: x}, width=w, height=h, tile_size=4, sh_degree=sh)
+        return c, a
+
+    x = scene[key].clone().requires_grad_(True)
+    assert fn(x)[1].max() > 0.3
+    assert torch.autograd.gradcheck(fn, (x,), eps=1e-7, atol=1e-6, rtol=1e-4)
+
+
+def test_means2d_gradient_is_view_space_gradient():
+    scene = cast(random_scene(3, n=10), torch.float64, "cpu", True)
+    colors, alphas, meta = rasterization(**scene, width=W, height=H)
+    meta["means2d"].retain_grad()
+    colors.sum().backward()
+    grad = meta["means2d"].grad
+    assert grad is not None and grad.shape == (1, 10, 2)
+    visible = (meta["radii"] > 0).all(-1)
+    assert bool((grad[visible].abs().sum(-1) > 0).all())
+    assert float(grad[~visible].abs().sum()) == 0.0
