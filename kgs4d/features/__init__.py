@@ -1,7 +1,57 @@
-"""Deformation fields: the hybrid feature-enhanced field and the fields it is compared with."""
+"""Deformation fields: the hybrid feature-enhanced field and the fields it is compared with.
+
+Fields by name (:func:`make_field`, :data:`FIELDS`): ``static`` (3D-GS), ``mlp`` (D3DGS), ``hexplane`` (4D-GS),
+``hybrid`` (the paper) and ``hybrid-no-spatial`` / ``hybrid-no-adapter`` / ``hybrid-no-multiscale`` (its ablations).
+Building blocks: positional encoding, MLP builder, HexPlane encoder and regularisers, quaternion composition, and
+the three feature modules of the paper.
+"""
 
 from __future__ import annotations
 
 from kgs4d.features.base import DeformationField, DeformedGaussians
+from kgs4d.features.bounds import SceneBounds, normalize_points
+from kgs4d.features.d3dgs import D3DGSConfig, D3DGSField
+from kgs4d.features.encoding import PositionalEncoding, encoding_dim, positional_encoding
+from kgs4d.features.hexplane import HexPlaneConfig, HexPlaneEncoder, hexplane_features, hexplane_regularization
+from kgs4d.features.hexplane_field import HexPlaneField, HexPlaneFieldConfig
+from kgs4d.features.hybrid import HybridConfig, HybridField
+from kgs4d.features.init_features import EmbeddingInit, HexPlaneInit, PEMLPInit
+from kgs4d.features.mlp import make_mlp
+from kgs4d.features.modules import DynamicFeatureAdapter, MultiScaleIntegration, SpatialRelationModule
+from kgs4d.features.quaternion import compose_rotation, quaternion_multiply
+from kgs4d.features.registry import FIELDS, field_config, make_field
+from kgs4d.features.static import StaticConfig, StaticField
 
-__all__ = ["DeformationField", "DeformedGaussians"]
+__all__ = [
+    "FIELDS",
+    "D3DGSConfig",
+    "D3DGSField",
+    "DeformationField",
+    "DeformedGaussians",
+    "DynamicFeatureAdapter",
+    "EmbeddingInit",
+    "HexPlaneConfig",
+    "HexPlaneEncoder",
+    "HexPlaneField",
+    "HexPlaneFieldConfig",
+    "HexPlaneInit",
+    "HybridConfig",
+    "HybridField",
+    "MultiScaleIntegration",
+    "PEMLPInit",
+    "PositionalEncoding",
+    "SceneBounds",
+    "SpatialRelationModule",
+    "StaticConfig",
+    "StaticField",
+    "compose_rotation",
+    "encoding_dim",
+    "field_config",
+    "hexplane_features",
+    "hexplane_regularization",
+    "make_field",
+    "make_mlp",
+    "normalize_points",
+    "positional_encoding",
+    "quaternion_multiply",
+]

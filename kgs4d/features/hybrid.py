@@ -1,0 +1,174 @@
+"""The paper's hybrid feature-enhanced deformation field (section 3): f_init, three feature modules, fusion, heads.
+
+``f_init -> f_adapt`` (eq. 1), ``f_spatial`` (eq. 2), ``f_multi`` (eq. 3 on f_adapt); ``h = fusion([f_spatial;
+f_adapt; f_multi])`` in R^128; heads give ``dx = 0.1 head_x(h)``, ``ds = 0.05 head_s(h)`` (added to log-scales) and
+``q_t = normalize((1, 0, 0, 0) + 0.05 head_q(h)) * q`` (Kornia's Hamilton product, update on the left). The last
+layer of each head is zero, so the field is exactly the identity at initialisation.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import torch
+
+from kgs4d.features._checks import check_deform_inputs
+from kgs4d.features.base import DeformationField, DeformedGaussians
+from kgs4d.features.bounds import SceneBounds
+from kgs4d.features.hexplane import HexPlaneConfig
+from kgs4d.features.init_features import EmbeddingInit, HexPlaneInit, PEMLPInit
+from kgs4d.features.mlp import make_mlp
+from kgs4d.features.modules import DynamicFeatureAdapter, MultiScaleIntegration, SpatialRelationModule
+from kgs4d.features.quaternion import compose_rotation
+
+__all__ = ["F_INIT_CHOICES", "HybridConfig", "HybridField"]
+
+F_INIT_CHOICES = ("embedding", "hexplane", "pe_mlp")
+"""The accepted values of :attr:`HybridConfig.f_init`."""
+
+
+@dataclass(frozen=True)
+class HybridConfig:
+    """The hybrid field; defaults follow the paper where it is specific, ``docs/features.md`` says where it is not.
+
+    Attributes:
+        f_init: ``"hexplane"`` (4D-GS HexPlane + MLP), ``"pe_mlp"`` (MLP on PE(x)) or ``"embedding"`` (per Gaussian).
+        feature_dim: D, the width of f_init, f_adapt, f_spatial and f_multi.
+        hexplane: the HexPlane of ``f_init="hexplane"`` (4D-GS's D-NeRF configuration by default).
+        init_hidden: hidden widths of the MLP after the HexPlane or the PE.
+        num_gaussians: the number of Gaussians for ``f_init="embedding"``.
+        pos_freqs: octaves of PE(p) (spatial module, and ``pe_mlp``).
+        time_freqs: octaves of PE(t) (adapter).
+        module_hidden: hidden width of every MLP of the adapter and the spatial module.
+        branch_depths: linear layers per multi-scale branch; the count is N (paper: 3 identical branches).
+        branch_width: hidden width of the branches.
+        fusion_hidden: hidden width of the fusion MLP (paper: 128).
+        fusion_dim: width of h (paper: 128).
+        fusion_out_activation: apply a ReLU to h (like 4D-GS, whose heads start with a ReLU).
+        head_hidden: hidden width of each head (paper: 64).
+        translation_scale: factor on the translation head (paper: 0.1).
+        scale_scale: factor on the log-scale head (paper: 0.05).
+        rotation_scale: factor on the rotation head (paper: 0.05).
+        use_spatial: keep the spatial relation module (ablation switch).
+        use_adapter: keep the dynamic feature adapter; without it f_adapt = f_init.
+        use_multiscale: keep the multi-scale integration module.
+    """
+
+    f_init: str = "hexplane"
+    feature_dim: int = 64
+    hexplane: HexPlaneConfig = field(default_factory=HexPlaneConfig)
+    init_hidden: tuple[int, ...] = (64,)
+    num_gaussians: int = 0
+    pos_freqs: int = 10
+    time_freqs: int = 6
+    module_hidden: int = 64
+    branch_depths: tuple[int, ...] = (2, 2, 2)
+    branch_width: int = 64
+    fusion_hidden: int = 128
+    fusion_dim: int = 128
+    fusion_out_activation: bool = True
+    head_hidden: int = 64
+    translation_scale: float = 0.1
+    scale_scale: float = 0.05
+    rotation_scale: float = 0.05
+    use_spatial: bool = True
+    use_adapter: bool = True
+    use_multiscale: bool = True
+
+
+class HybridField(DeformationField):
+    """The hybrid feature-enhanced deformation field.
+
+    Args:
+        config: the architecture.
+        bounds: scene box ``(lower [3], upper [3])`` mapped to [-1, 1]^3, or None for [-1.6, 1.6]^3.
+
+    Raises:
+        ValueError: an unknown ``f_init`` or a non-positive width.
+    """
+
+    def __init__(self, config: HybridConfig = HybridConfig(), bounds: tuple[torch.Tensor, torch.Tensor] | None = None):
+        super().__init__()
+        if config.f_init not in F_INIT_CHOICES:
+            raise ValueError(f"HybridConfig: f_init must be one of {F_INIT_CHOICES}, got {config.f_init!r}")
+        if min(config.feature_dim, config.fusion_hidden, config.fusion_dim, config.head_hidden) < 1:
+            raise ValueError(f"HybridConfig: widths must be positive, got {config}")
+        self.config = config
+        self.bounds = SceneBounds(bounds)
+        d = config.feature_dim
+        self.f_init: HexPlaneInit | PEMLPInit | EmbeddingInit = _make_init(config)
+        self.adapter = DynamicFeatureAdapter(d, config.time_freqs, config.module_hidden) if config.use_adapter else None
+        self.spatial = SpatialRelationModule(d, config.pos_freqs, config.module_hidden) if config.use_spatial else None
+        self.multiscale = (
+            MultiScaleIntegration(d, config.branch_depths, config.branch_width) if config.use_multiscale else None
+        )
+        fused_in = d * (1 + int(config.use_spatial) + int(config.use_multiscale))
+        self.fusion = make_mlp(
+            fused_in, [config.fusion_hidden], config.fusion_dim, out_activation=config.fusion_out_activation
+        )
+        self.head_translation = make_mlp(config.fusion_dim, [config.head_hidden], 3, zero_last=True)
+        self.head_scale = make_mlp(config.fusion_dim, [config.head_hidden], 3, zero_last=True)
+        self.head_rotation = make_mlp(config.fusion_dim, [config.head_hidden], 4, zero_last=True)
+
+    def set_bounds(self, lower: torch.Tensor, upper: torch.Tensor) -> None:
+        """Set the scene box that canonical positions are normalised by (see :class:`SceneBounds`)."""
+        self.bounds.set_bounds(lower, upper)
+
+    def features(self, means: torch.Tensor, t: torch.Tensor) -> dict[str, torch.Tensor]:
+        """The intermediate features of N Gaussians: ``f_init``, ``f_adapt``, optional ``f_spatial``/``f_multi``, ``h``.
+
+        Args:
+            means: canonical centres, [N, 3].
+            t: times, [N, 1].
+
+        Returns:
+            Name to tensor, each [N, D] (``h``: [N, fusion_dim]).
+        """
+        points = self.bounds(means)
+        out = {"f_init": self.f_init(points, t)}
+        out["f_adapt"] = self.adapter(out["f_init"], t) if self.adapter is not None else out["f_init"]
+        parts = []
+        if self.spatial is not None:
+            out["f_spatial"] = self.spatial(out["f_init"], points)
+            parts.append(out["f_spatial"])
+        parts.append(out["f_adapt"])
+        if self.multiscale is not None:
+            out["f_multi"] = self.multiscale(out["f_adapt"])
+            parts.append(out["f_multi"])
+        out["h"] = self.fusion(torch.cat(parts, dim=-1))
+        return out
+
+    def deform(
+        self, means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, t: torch.Tensor
+    ) -> DeformedGaussians:
+        check_deform_inputs(self, means, quats, scales, t)
+        h = self.features(means, t)["h"]
+        c = self.config
+        return DeformedGaussians(
+            means=means + c.translation_scale * self.head_translation(h),
+            quats=compose_rotation(quats, self.head_rotation(h), c.rotation_scale),
+            scales=scales + c.scale_scale * self.head_scale(h),
+        )
+
+    def regularization(self) -> torch.Tensor:
+        """The HexPlane regularisers when ``f_init="hexplane"``, else zero."""
+        return self.f_init.regularization()
+
+    def remap(self, indices: torch.Tensor) -> None:
+        """Follow densification: per-Gaussian state (the ``embedding`` f_init) becomes ``state[indices]``.
+
+        A no-op for the other f_init choices, which hold no per-Gaussian state.
+
+        Args:
+            indices: long indices into the current Gaussians, one per new Gaussian, [N_new].
+        """
+        if isinstance(self.f_init, EmbeddingInit):
+            self.f_init.remap(indices)
+
+
+def _make_init(config: HybridConfig) -> HexPlaneInit | PEMLPInit | EmbeddingInit:
+    if config.f_init == "hexplane":
+        return HexPlaneInit(config.feature_dim, config.hexplane, config.init_hidden)
+    if config.f_init == "pe_mlp":
+        return PEMLPInit(config.feature_dim, config.pos_freqs, config.init_hidden)
+    return EmbeddingInit(config.feature_dim, config.num_gaussians)

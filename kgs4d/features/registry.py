@@ -1,0 +1,86 @@
+"""Deformation fields by method name, so that training, benchmarks and charts address them uniformly."""
+
+from __future__ import annotations
+
+import dataclasses
+from collections.abc import Callable
+from typing import Any
+
+import torch
+from kornia.core.exceptions import ValueCheckError
+
+from kgs4d.features.base import DeformationField
+from kgs4d.features.d3dgs import D3DGSConfig, D3DGSField
+from kgs4d.features.hexplane_field import HexPlaneField, HexPlaneFieldConfig
+from kgs4d.features.hybrid import HybridConfig, HybridField
+from kgs4d.features.static import StaticConfig, StaticField
+
+__all__ = ["FIELDS", "field_config", "make_field"]
+
+_Bounds = tuple[torch.Tensor, torch.Tensor] | None
+
+# name -> (config class, fixed settings of the name, builder from (config, bounds))
+_REGISTRY: dict[str, tuple[type, dict[str, Any], Callable[[Any, _Bounds], DeformationField]]] = {
+    "static": (StaticConfig, {}, lambda c, b: StaticField(c)),
+    "mlp": (D3DGSConfig, {}, lambda c, b: D3DGSField(c)),
+    "hexplane": (HexPlaneFieldConfig, {}, lambda c, b: HexPlaneField(c, b)),
+    "hybrid": (HybridConfig, {}, lambda c, b: HybridField(c, b)),
+    "hybrid-no-spatial": (HybridConfig, {"use_spatial": False}, lambda c, b: HybridField(c, b)),
+    "hybrid-no-adapter": (HybridConfig, {"use_adapter": False}, lambda c, b: HybridField(c, b)),
+    "hybrid-no-multiscale": (HybridConfig, {"use_multiscale": False}, lambda c, b: HybridField(c, b)),
+}
+
+FIELDS: tuple[str, ...] = tuple(_REGISTRY)
+"""The registered method names: ``static`` (3D-GS), ``mlp`` (D3DGS), ``hexplane`` (4D-GS), ``hybrid`` (the paper)
+and its three ablations of table 3."""
+
+
+def field_config(name: str, **overrides: Any) -> Any:
+    """The configuration that :func:`make_field` builds ``name`` with.
+
+    Args:
+        name: a name in :data:`FIELDS`.
+        **overrides: fields of the name's config class to change (e.g. ``feature_dim=16`` for ``hybrid``).
+
+    Returns:
+        A frozen config dataclass.
+
+    Raises:
+        ValueCheckError: unknown name (a ValueError; the message lists the known ones).
+        TypeError: an override that the config class does not have (the message lists those it has), or one that
+            contradicts the name (``use_spatial=True`` for ``hybrid-no-spatial``).
+    """
+    if name not in _REGISTRY:
+        raise ValueCheckError(f"kgs4d.features.registry: unknown field {name!r}; known fields: {', '.join(FIELDS)}")
+    config_cls, fixed, _ = _REGISTRY[name]
+    known = [f.name for f in dataclasses.fields(config_cls)]
+    unknown = sorted(set(overrides) - set(known))
+    if unknown:
+        raise TypeError(
+            f"kgs4d.features.registry: {name!r} ({config_cls.__name__}) has no option {unknown}; "
+            f"its options: {', '.join(known) or 'none'}"
+        )
+    clash = sorted(k for k in set(overrides) & set(fixed) if overrides[k] != fixed[k])
+    if clash:
+        raise TypeError(f"kgs4d.features.registry: {name!r} fixes {clash} to {[fixed[k] for k in clash]}")
+    return config_cls(**{**overrides, **fixed})
+
+
+def make_field(name: str, bounds: _Bounds = None, **overrides: Any) -> DeformationField:
+    """Build the deformation field registered as ``name``.
+
+    Args:
+        name: a name in :data:`FIELDS`.
+        bounds: scene box ``(lower [3], upper [3])`` for fields that normalise positions (``hexplane``, ``hybrid*``);
+            None keeps their default [-1.6, 1.6]^3. Fields that do not normalise ignore it.
+        **overrides: options of the name's config class (see :func:`field_config`).
+
+    Returns:
+        The field, in float32 on the CPU (move it with ``.to``).
+
+    Raises:
+        ValueCheckError: unknown name (a ValueError).
+        TypeError: unknown or contradicting override.
+    """
+    config = field_config(name, **overrides)
+    return _REGISTRY[name][2](config, bounds)
