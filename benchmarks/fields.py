@@ -1,0 +1,167 @@
+"""Benchmark the deformation fields: forward + backward time, peak memory, parameters and bytes, as JSON.
+
+    python benchmarks/fields.py --sizes 10000,100000 [--fields hybrid,hexplane] [--device cpu] [--out result.json]
+
+Each (field, N) runs one deformation of N Gaussians at one time plus the field's regulariser, then backward into the
+field and the Gaussians (as in training). Times: ``--warmup`` untimed calls, then ``--reps`` timed ones (synchronised
+on CUDA); median, quartiles, min and max in milliseconds, and the ratio of the median to the ``hexplane`` (4D-GS)
+field's median measured in the same process. Peak memory: on CUDA ``torch.cuda.max_memory_allocated`` around the
+timed calls; on CPU the peak resident set of a fresh worker process that runs the same calls, minus that of a worker
+that only builds the inputs. Default sizes: 10k, 100k and 1M on CUDA; 10k and 100k on CPU (1M takes minutes per
+field on a CPU; pass ``--sizes`` to run it).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import resource
+import statistics
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from kgs4d.features import FIELDS, make_field  # noqa: E402
+
+BASELINE = "hexplane"
+
+
+def _inputs(n: int, device: torch.device, dtype: torch.dtype, seed: int = 0):
+    g = torch.Generator().manual_seed(seed)
+    means = (torch.rand(n, 3, generator=g, dtype=dtype) * 3 - 1.5).to(device).requires_grad_()
+    quats = torch.nn.functional.normalize(torch.randn(n, 4, generator=g, dtype=dtype), dim=-1).to(device)
+    scales = (torch.randn(n, 3, generator=g, dtype=dtype) - 4).to(device)
+    return means, quats.requires_grad_(), scales.requires_grad_()
+
+
+def _step(field, means, quats, scales) -> None:
+    out = field(means, quats, scales, 0.37)
+    loss = out.means.sum() + out.quats.sum() + out.scales.sum() + field.regularization()
+    loss.backward()
+
+
+def _sync(device: torch.device) -> None:
+    if device.type == "cuda":
+        torch.cuda.synchronize(device)
+
+
+def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype) -> dict:
+    torch.manual_seed(0)
+    field = make_field(name).to(device=device, dtype=dtype)
+    means, quats, scales = _inputs(n, device, dtype)
+    for _ in range(args.warmup):
+        _step(field, means, quats, scales)
+    _sync(device)
+    if device.type == "cuda":
+        torch.cuda.reset_peak_memory_stats(device)
+        base = torch.cuda.memory_allocated(device)
+    times = []
+    for _ in range(args.reps):
+        field.zero_grad(set_to_none=True)
+        means.grad = quats.grad = scales.grad = None
+        _sync(device)
+        start = time.perf_counter()
+        _step(field, means, quats, scales)
+        _sync(device)
+        times.append(1e3 * (time.perf_counter() - start))
+    q = statistics.quantiles(times, n=4) if len(times) > 1 else [times[0]] * 3
+    result = {
+        "field": name,
+        "n": n,
+        "num_parameters": field.num_parameters,
+        "nbytes": field.nbytes,
+        "ms_median": statistics.median(times),
+        "ms_q1": q[0],
+        "ms_q3": q[2],
+        "ms_min": min(times),
+        "ms_max": max(times),
+    }
+    if device.type == "cuda":
+        result["peak_mib"] = (torch.cuda.max_memory_allocated(device) - base) / 2**20
+    return result
+
+
+def _worker(name: str, n: int, args) -> None:
+    """Run in a fresh process: print the peak RSS (KiB) of building inputs (and, unless --inputs-only, stepping)."""
+    device, dtype = torch.device("cpu"), getattr(torch, args.dtype)
+    torch.set_num_threads(args.threads) if args.threads else None
+    means, quats, scales = _inputs(n, device, dtype)
+    if name != "-":
+        field = make_field(name).to(dtype=dtype)
+        for _ in range(2):
+            field.zero_grad(set_to_none=True)
+            _step(field, means, quats, scales)
+    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+
+
+def _cpu_peak_mib(name: str, n: int, args) -> float:
+    def run(which: str) -> int:
+        cmd = [sys.executable, __file__, "--worker", which, str(n), "--dtype", args.dtype]
+        cmd += ["--threads", str(args.threads)] if args.threads else []
+        return int(subprocess.run(cmd, check=True, capture_output=True, text=True).stdout.split()[-1])
+
+    return (run(name) - run("-")) / 1024
+
+
+def _machine(device: torch.device) -> dict:
+    info = {
+        "platform": platform.platform(),
+        "processor": platform.processor() or platform.machine(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "cpu_count": torch.get_num_threads(),
+        "device": str(device),
+    }
+    if device.type == "cuda":
+        info["gpu"] = torch.cuda.get_device_name(device)
+    return info
+
+
+def main(argv: list[str] | None = None) -> None:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--sizes", default=None, help="comma-separated Gaussian counts")
+    parser.add_argument("--fields", default=",".join(FIELDS), help="comma-separated registry names")
+    parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
+    parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    parser.add_argument("--reps", type=int, default=10)
+    parser.add_argument("--warmup", type=int, default=2)
+    parser.add_argument("--threads", type=int, default=0, help="torch threads on CPU (0: torch's default)")
+    parser.add_argument("--no-memory", action="store_true", help="skip the CPU peak-memory worker processes")
+    parser.add_argument("--out", default=None, help="write the JSON here (default: stdout)")
+    parser.add_argument("--worker", nargs=2, default=None, help=argparse.SUPPRESS)
+    args = parser.parse_args(argv)
+    if args.worker:
+        _worker(args.worker[0], int(args.worker[1]), args)
+        return
+    device, dtype = torch.device(args.device), getattr(torch, args.dtype)
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    default_sizes = "10000,100000,1000000" if device.type == "cuda" else "10000,100000"
+    sizes = [int(s) for s in (args.sizes or default_sizes).split(",")]
+    names = args.fields.split(",")
+    results = []
+    for n in sizes:
+        rows = [_time(name, n, args, device, dtype) for name in names]
+        base = next((r["ms_median"] for r in rows if r["field"] == BASELINE), None)
+        for r in rows:
+            r["ratio_to_" + BASELINE] = r["ms_median"] / base if base else None
+            if device.type == "cpu" and not args.no_memory:
+                r["peak_mib"] = _cpu_peak_mib(r["field"], n, args)
+            print(json.dumps(r), file=sys.stderr)
+        results += rows
+    report = {"machine": _machine(device), "dtype": args.dtype, "reps": args.reps, "results": results}
+    text = json.dumps(report, indent=2)
+    if args.out:
+        Path(args.out).write_text(text)
+    else:
+        print(text)
+
+
+if __name__ == "__main__":
+    main()
