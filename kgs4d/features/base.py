@@ -80,7 +80,7 @@ class DeformationField(nn.Module):
         n, nt = means.shape[0], times.shape[0]
         tt = times.to(means).reshape(nt, 1, 1).expand(nt, n, 1).reshape(nt * n, 1)
         out = self.deform(means.repeat(nt, 1), quats.repeat(nt, 1), scales.repeat(nt, 1), tt)
-        return DeformedGaussians(*(x.reshape(nt, n, -1) for x in out))
+        return DeformedGaussians(*(x.reshape(nt, n, x.shape[-1]) for x in out))
 
     def regularization(self) -> torch.Tensor:
         """Return the field's own regulariser (already weighted), a scalar; zero by default."""

@@ -38,10 +38,6 @@ def test_zero_gaussians(name, extra):
     assert [tuple(x.shape) for x in field(means, quats, scales, 0.5)] == [(0, 3), (0, 4), (0, 3)]
 
 
-@pytest.mark.xfail(
-    strict=True,
-    reason="kgs4d/features/base.py (lead-owned) forward_times reshapes with -1, ambiguous for N = 0; fix requested",
-)
 def test_zero_gaussians_forward_times():
     field = small_field("hybrid")
     means, quats, scales, _ = random_gaussians(0)
