@@ -75,13 +75,14 @@ def _train_config(args: argparse.Namespace) -> Any:
     overrides = {k: getattr(args, k) for k in _TRAIN_OPTIONS if getattr(args, k) is not None}
     if args.optim is not None:
         overrides["optim"] = optim_preset(args.optim)
+    if "iterations" in overrides and "coarse_iterations" not in overrides:
+        base = preset(args.preset).coarse_iterations
+        overrides["coarse_iterations"] = min(base, overrides["iterations"] // 4)
     config = preset(args.preset, **overrides)
     if args.max_gaussians is not None:
         config = dataclasses.replace(
             config, strategy=dataclasses.replace(config.strategy, max_gaussians=args.max_gaussians)
         )
-    if "iterations" in overrides and "coarse_iterations" not in overrides:
-        config = dataclasses.replace(config, coarse_iterations=min(config.coarse_iterations, config.iterations // 4))
     return config
 
 

@@ -1,0 +1,74 @@
+from __future__ import annotations
+
+import json
+
+import pytest
+
+import kgs4d.export.model_file as model_file
+import kgs4d.train as train_pkg
+import kgs4d.train.trainer as trainer_mod
+from kgs4d.cli import main
+from kgs4d.data import BuiltinSceneConfig, make_builtin_scene
+from tests.train.fake_raster import fake_rasterization
+from tests.train.fakes import fake_field_factory
+
+
+@pytest.fixture(scope="module")
+def dataset(tmp_path_factory):
+    root = tmp_path_factory.mktemp("builtin")
+    cfg = BuiltinSceneConfig(resolution=16, n_train=4, n_val=1, n_test=2, supersample=1)
+    return make_builtin_scene(root, cfg)
+
+
+@pytest.fixture
+def fakes(monkeypatch):
+    """Route the command's default rasterizer and field registry to the test doubles."""
+    monkeypatch.setattr(trainer_mod, "default_rasterize_fn", lambda: fake_rasterization)
+    monkeypatch.setattr(train_pkg, "default_rasterize_fn", lambda: fake_rasterization)
+    monkeypatch.setattr(trainer_mod, "default_field_factory", fake_field_factory)
+    monkeypatch.setattr(model_file, "default_field_factory", fake_field_factory)
+
+
+def test_train_eval_render_export_end_to_end(tmp_path, dataset, fakes, capsys):
+    run = tmp_path / "run"
+    args = ["train", "--data", str(dataset), "--out", str(run), "--preset", "cpu-small", "--method", "tiny",
+            "--iterations", "6", "--init-points", "60", "--log-every", "3"]  # fmt: skip
+    assert main(args) == 0
+    metrics = json.loads((run / "metrics.json").read_text())
+    assert metrics["method"] == "tiny" and metrics["psnr"] > 0 and metrics["step"] == 6
+    assert (run / "model.kgs4d").is_file() and (run / "metrics.md").is_file()
+    assert main(["train", "--data", str(dataset), "--out", str(run), "--resume", "--iterations", "8"]) == 0
+    assert json.loads((run / "metrics.json").read_text())["step"] == 8
+    assert main(["eval", "--model", str(run / "model.kgs4d"), "--data", str(dataset)]) == 0
+    assert json.loads((run / "eval_test.json").read_text())["n_views"] == 2
+    out = tmp_path / "render"
+    assert main(["render", "--model", str(run / "model.kgs4d"), "--data", str(dataset), "--out", str(out),
+                 "--frames", "3"]) == 0  # fmt: skip
+    assert len(list(out.glob("orbit_*.png"))) == 3 and (out / "orbit.gif").is_file()
+    assert main(["render", "--model", str(run / "model.kgs4d"), "--data", str(dataset), "--out", str(out),
+                 "--path", "test", "--time", "0.5"]) == 0  # fmt: skip
+    assert len(list(out.glob("test_*.png"))) == 2
+    ply = tmp_path / "g.ply"
+    assert main(["export", "--model", str(run / "model.kgs4d"), "--out", str(ply), "--time", "0.3"]) == 0
+    assert ply.read_bytes().startswith(b"ply\n")
+
+
+def test_bad_input_gives_clear_errors(tmp_path, dataset, fakes, capsys):
+    assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
+    assert "not a dataset" in capsys.readouterr().err
+    assert main(["train", "--data", str(tmp_path / "missing"), "--out", str(tmp_path / "r")]) == 2
+    assert "does not exist" in capsys.readouterr().err
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--batch-size", "0"]) == 2
+    assert "batch_size" in capsys.readouterr().err
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--method", "nope"]) == 2
+    assert "unknown method 'nope'" in capsys.readouterr().err
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r2"), "--resume"]) == 2
+    assert "no such checkpoint" in capsys.readouterr().err
+    bad = tmp_path / "bad.kgs4d"
+    bad.write_bytes(b"garbage")
+    assert main(["export", "--model", str(bad), "--out", str(tmp_path / "x.ply")]) == 2
+    assert "corrupt" in capsys.readouterr().err
+    assert main(["export", "--model", str(bad), "--out", str(tmp_path / "x.ply"), "--time", "2"]) == 2
+    assert "--time" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        main(["train", "--data", str(dataset), "--out", str(tmp_path), "--preset", "nope"])
