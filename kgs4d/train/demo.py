@@ -17,6 +17,7 @@ from kgs4d.eval.chart import quality_time_chart
 from kgs4d.eval.runner import evaluate, markdown_table, render_frames, write_report
 from kgs4d.export.model_file import save_model
 from kgs4d.export.video import orbit_frames, write_gif
+from kgs4d.strategy import DefaultStrategy
 from kgs4d.train.model import RasterizeFn
 from kgs4d.train.presets import preset
 from kgs4d.train.setup import FieldFactory
@@ -35,16 +36,20 @@ class DemoConfig:
         n_train: training views.
         n_test: test views.
         iterations: training steps per method (a quarter of them coarse).
+        init_points: random initial Gaussians.
+        max_gaussians: the Gaussian budget.
         chart_points: test evaluations along training, for the quality-time chart.
         gif_frames: frames of each method's novel-view video (orbit with a time sweep).
         seed: seed of the scene and of training.
     """
 
     methods: tuple[str, ...] = ("hybrid", "hexplane")
-    resolution: int = 64
+    resolution: int = 48
     n_train: int = 40
     n_test: int = 6
     iterations: int = 200
+    init_points: int = 500
+    max_gaussians: int = 2000
     chart_points: int = 4
     gif_frames: int = 24
     seed: int = 0
@@ -53,9 +58,14 @@ class DemoConfig:
 def _train_one(
     scene: Scene, method: str, config: DemoConfig, out: Path, kwargs: dict[str, Any]
 ) -> tuple[Trainer, list[tuple[float, float]]]:
+    n = config.iterations
+    strategy = DefaultStrategy(
+        refine_start_iter=n // 5, refine_stop_iter=(4 * n) // 5, refine_every=max(n // 10, 1), reset_every=0,
+        max_gaussians=config.max_gaussians,
+    )  # fmt: skip
     cfg = dataclasses.replace(
-        preset("builtin"), method=method, iterations=config.iterations, coarse_iterations=config.iterations // 4,
-        seed=config.seed,
+        preset("builtin"), method=method, iterations=n, coarse_iterations=n // 4, seed=config.seed,
+        init_points=config.init_points, strategy=strategy, log_every=max(n // 20, 1),
     )  # fmt: skip
     trainer = Trainer(scene, cfg, out, **kwargs)
     curve = []

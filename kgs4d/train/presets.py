@@ -9,7 +9,7 @@ from typing import Any
 from kgs4d.strategy import DefaultStrategy
 from kgs4d.train.config import LrSchedule, OptimConfig, TrainConfig
 
-__all__ = ["OPTIM_PRESETS", "PRESETS", "optim_preset", "preset"]
+__all__ = ["OPTIM_PRESETS", "PRESETS", "SMALL_GRID", "optim_preset", "preset"]
 
 
 def _paper_optim() -> OptimConfig:
@@ -84,9 +84,14 @@ def _colmap() -> TrainConfig:
     return TrainConfig(iterations=30_000, coarse_iterations=3000, background="black", strategy=_GPU_STRATEGY)
 
 
+SMALL_GRID = {"hexplane": {"feature_dim": 16, "resolution": (32, 32, 32, 12), "multires": (1, 2)}}
+"""Field override of the CPU presets: HexPlane grids of 16 channels at 32^3 x 12 (the hybrid and 4D-GS fields)."""
+
+
 def _builtin() -> TrainConfig:
     """The built-in scene on a 2-core CPU in about a minute: a few hundred steps, at most 3000 Gaussians."""
     return TrainConfig(
+        field_overrides=SMALL_GRID,
         iterations=600,
         coarse_iterations=150,
         background="white",

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -33,11 +34,33 @@ def default_field_factory(
     if names is not None and method not in names:
         raise ValueError(f"unknown method {method!r}; known methods: {sorted(names)}")
     try:
-        return make_field(method, bounds=bounds, **dict(overrides))
+        return make_field(method, bounds=bounds, **_nested_overrides(features, method, overrides))
     except KeyError as err:
         raise ValueError(f"unknown method {method!r} ({err})") from err
     except TypeError as err:
         raise ValueError(f"invalid field options for method {method!r}: {err}") from err
+
+
+def _nested_overrides(features: Any, method: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Turn mapping values into the nested config dataclasses they replace (configs stay plain data on disk).
+
+    A mapping names a sub-config (e.g. ``hexplane``); methods without that sub-config (``static``, ``mlp``) do not
+    take it, so presets can size the grids of every grid-based method at once.
+    """
+    out = dict(overrides)
+    nested = {k: v for k, v in out.items() if isinstance(v, Mapping)}
+    if not nested:
+        return out
+    default = features.field_config(method)
+    for key, value in nested.items():
+        current = getattr(default, key, None)
+        if current is None:
+            del out[key]
+            continue
+        if not dataclasses.is_dataclass(current) or isinstance(current, type):
+            raise ValueError(f"field option {key!r} of method {method!r} does not take a mapping")
+        out[key] = dataclasses.replace(current, **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+    return out
 
 
 def default_init_fn(points: PointCloud, sh_degree: int, opacity: float) -> dict[str, torch.Tensor]:

@@ -102,8 +102,8 @@ class TinyField(DeformationField):
 
 
 def fake_field_factory(name: str, bounds, overrides):
-    if name == "tiny":
-        return TinyField(bounds, **overrides)
+    if name == "tiny":  # like the registry, nested sub-configs (mappings) apply only to fields that have them
+        return TinyField(bounds, **{k: v for k, v in overrides.items() if not isinstance(v, dict)})
     if name == "static":
         return None
     raise ValueError(f"unknown method {name!r}")
