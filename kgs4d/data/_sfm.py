@@ -1,0 +1,185 @@
+"""Structure from motion on the CPU with pycolmap, behind :func:`kgs4d.data.colmap.run_sfm`.
+
+pycolmap is imported inside the functions only (see :mod:`kgs4d.data.colmap`).
+"""
+
+from __future__ import annotations
+
+import math
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+from typing import TYPE_CHECKING
+
+import numpy as np
+import torch
+
+from kgs4d.data.colmap import IMAGE_SUFFIXES, ColmapError, _distorted_cameras, undistort_colmap_model
+
+if TYPE_CHECKING:
+    import pycolmap
+
+__all__ = ["list_images", "required_registered", "run_sfm"]
+
+_MATCHERS = ("exhaustive", "sequential")
+
+
+def list_images(image_dir: Path) -> list[str]:
+    """Names of the image files directly inside a folder, sorted."""
+    if not image_dir.is_dir():
+        raise ColmapError(f"{image_dir}: image folder does not exist")
+    names = sorted(p.name for p in image_dir.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
+    if not names:
+        raise ColmapError(f"{image_dir}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+    return names
+
+
+def required_registered(min_registered: float | int, n_images: int) -> int:
+    """Images that SfM must register: an int count, or a float fraction in (0, 1] of the images (at least 2)."""
+    if isinstance(min_registered, bool) or not isinstance(min_registered, (int, float)):
+        raise ColmapError(f"min_registered must be an int count or a float fraction, got {min_registered!r}")
+    if isinstance(min_registered, int):
+        if min_registered < 1:
+            raise ColmapError(f"min_registered must be at least 1, got {min_registered}")
+        return min_registered
+    if not 0.0 < min_registered <= 1.0:
+        raise ColmapError(f"min_registered as a fraction must lie in (0, 1], got {min_registered}")
+    return max(2, math.ceil(min_registered * n_images - 1e-9))
+
+
+def _camera_params(camera_model: str, intrinsics: torch.Tensor | np.ndarray) -> str:
+    """COLMAP's parameter string of a pinhole model from a calibration matrix."""
+    K = np.asarray(intrinsics.detach().cpu() if isinstance(intrinsics, torch.Tensor) else intrinsics, dtype=float)
+    if K.shape != (3, 3) or not np.isfinite(K).all():
+        raise ColmapError(f"intrinsics must be a finite 3x3 calibration matrix, got shape {K.shape}")
+    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    if fx <= 0 or fy <= 0 or K[0, 1] != 0 or K[1, 0] != 0 or (K[2] != (0, 0, 1)).any():
+        raise ColmapError(f"intrinsics must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
+    if camera_model == "PINHOLE":
+        return f"{fx!r},{fy!r},{cx!r},{cy!r}"
+    if camera_model == "SIMPLE_PINHOLE":
+        if not math.isclose(fx, fy, rel_tol=1e-9):
+            raise ColmapError(f"SIMPLE_PINHOLE needs fx == fy, got {fx} and {fy}: use PINHOLE")
+        return f"{fx!r},{cx!r},{cy!r}"
+    raise ColmapError(
+        f"known intrinsics fix a pinhole camera: use camera_model PINHOLE or SIMPLE_PINHOLE, not {camera_model}"
+    )
+
+
+@dataclass(frozen=True)
+class _Settings:
+    """Settings of feature extraction and matching."""
+
+    camera_model: str
+    camera_params: str
+    single_camera: bool
+    matcher: str
+    max_image_size: int
+    seed: int
+    num_threads: int
+
+
+def _extract_and_match(database: Path, image_dir: Path, names: list[str], settings: _Settings) -> None:
+    import pycolmap
+
+    reader = pycolmap.ImageReaderOptions()
+    reader.camera_model = settings.camera_model
+    reader.camera_params = settings.camera_params
+    extraction = pycolmap.FeatureExtractionOptions()
+    extraction.use_gpu = False
+    extraction.num_threads = settings.num_threads
+    extraction.max_image_size = settings.max_image_size
+    mode = pycolmap.CameraMode.SINGLE if settings.single_camera else pycolmap.CameraMode.PER_IMAGE
+    pycolmap.extract_features(
+        database,
+        image_dir,
+        names,
+        mode,
+        reader_options=reader,
+        extraction_options=extraction,
+        device=pycolmap.Device.cpu,
+    )
+    matching = pycolmap.FeatureMatchingOptions()
+    matching.use_gpu = False
+    matching.num_threads = settings.num_threads
+    verification = pycolmap.TwoViewGeometryOptions()
+    verification.ransac.random_seed = settings.seed
+    match = pycolmap.match_exhaustive if settings.matcher == "exhaustive" else pycolmap.match_sequential
+    match(database, matching_options=matching, verification_options=verification, device=pycolmap.Device.cpu)
+
+
+def _mapping_options(fixed_intrinsics: bool, seed: int, num_threads: int) -> pycolmap.IncrementalPipelineOptions:
+    import pycolmap
+
+    options = pycolmap.IncrementalPipelineOptions()
+    options.random_seed = seed
+    options.num_threads = num_threads
+    options.min_model_size = 3  # kgs4d checks the number of registered images itself
+    if fixed_intrinsics:
+        options.ba_refine_focal_length = False
+        options.ba_refine_principal_point = False
+        options.ba_refine_extra_params = False
+        options.mapper.abs_pose_refine_focal_length = False
+        options.mapper.abs_pose_refine_extra_params = False
+    return options
+
+
+def _database_summary(database: Path) -> str:
+    import pycolmap
+
+    with pycolmap.Database.open(database) as db:
+        return f"{db.num_keypoints()} keypoints, {db.num_verified_image_pairs()} verified image pairs"
+
+
+def run_sfm(
+    image_dir: Path,
+    work_dir: Path,
+    *,
+    camera_model: str | None,
+    intrinsics: torch.Tensor | np.ndarray | None,
+    single_camera: bool,
+    matcher: str,
+    min_registered: float | int,
+    max_image_size: int,
+    undistort: bool,
+    seed: int,
+    num_threads: int,
+) -> Path:
+    """See :func:`kgs4d.data.colmap.run_sfm`."""
+    import pycolmap
+
+    if matcher not in _MATCHERS:
+        raise ColmapError(f"matcher must be one of {_MATCHERS}, got {matcher!r}")
+    names = list_images(image_dir)
+    required = required_registered(min_registered, len(names))
+    model = camera_model or ("PINHOLE" if intrinsics is not None else "SIMPLE_RADIAL")
+    params = _camera_params(model, intrinsics) if intrinsics is not None else ""
+    work_dir.mkdir(parents=True, exist_ok=True)
+    database, sparse_root = work_dir / "database.db", work_dir / "sparse"
+    database.unlink(missing_ok=True)
+    shutil.rmtree(sparse_root, ignore_errors=True)
+    sparse_root.mkdir()
+    settings = _Settings(model, params, single_camera, matcher, max_image_size, seed, num_threads)
+    try:
+        _extract_and_match(database, image_dir, names, settings)
+        pycolmap.set_random_seed(seed)
+        models = pycolmap.incremental_mapping(
+            database, image_dir, sparse_root, _mapping_options(intrinsics is not None, seed, num_threads)
+        )
+    except (ValueError, RuntimeError) as err:
+        raise ColmapError(f"{image_dir}: COLMAP failed ({err})") from err
+    if not models:
+        raise ColmapError(
+            f"{image_dir}: mapping produced no model from {len(names)} images ({_database_summary(database)}); "
+            "the images need more texture and overlap"
+        )
+    index, best = max(models.items(), key=lambda item: (item[1].num_reg_images(), -item[0]))
+    if best.num_reg_images() < required:
+        raise ColmapError(
+            f"{image_dir}: SfM registered {best.num_reg_images()} of {len(names)} images, fewer than the "
+            f"{required} required (min_registered={min_registered}); see docs/colmap.md"
+        )
+    sparse = sparse_root / str(index)
+    if undistort and _distorted_cameras(best):
+        sparse, _ = undistort_colmap_model(sparse, image_dir, work_dir / "undistorted")
+    return sparse
