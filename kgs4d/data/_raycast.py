@@ -11,8 +11,9 @@ a :class:`Hit`: the ray parameter of the nearest hit (``inf`` where the ray miss
 
 from __future__ import annotations
 
+import contextlib
 import math
-from collections.abc import Sequence
+from collections.abc import Iterator, Sequence
 from dataclasses import dataclass
 from typing import NamedTuple, Protocol
 
@@ -49,6 +50,22 @@ class Primitive(Protocol):
     def bounding_sphere(self) -> tuple[torch.Tensor, float]:
         """Centre [3] and radius of a sphere holding the primitive."""
         ...
+
+
+@contextlib.contextmanager
+def _single_threaded() -> Iterator[None]:
+    """Run torch's intra-op work on one thread, then restore the setting.
+
+    The ray caster issues many small elementwise ops; on a loaded machine their thread synchronisation made
+    rendering over ten times slower with two threads than with one (measured 248 s against 18 s for the default
+    built-in scene on 2 shared cores), and even unloaded they gain little.
+    """
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    try:
+        yield
+    finally:
+        torch.set_num_threads(threads)
 
 
 def _matvec(m: torch.Tensor, v: torch.Tensor) -> torch.Tensor:
@@ -328,16 +345,17 @@ def render_view(
     Returns:
         RGBA in [0, 1], colour zero where alpha is zero, [H, W, 4], float64.
     """
-    fx, fy, cx, cy = intrinsics
-    centres = pixel_centers(height, width, device=c2w.device, dtype=c2w.dtype)
-    offsets = (torch.arange(supersample, dtype=c2w.dtype, device=c2w.device) + 0.5) / supersample - 0.5
-    grid = torch.stack(torch.meshgrid(offsets, offsets, indexing="xy"), -1).reshape(-1, 2)
-    xy = (centres[:, :, None, :] + grid).reshape(-1, 2)
-    cam = torch.stack(((xy[:, 0] - cx) / fx, -(xy[:, 1] - cy) / fy, -torch.ones_like(xy[:, 0])), -1)
-    dirs = _unit(_matvec(c2w[:3, :3], cam))
-    hit = cast(primitives, c2w[:3, 3].expand_as(dirs), dirs)
-    covered = torch.isfinite(hit.depth).to(c2w.dtype).reshape(height, width, -1)
-    rgb_sum = hit.rgb.reshape(height, width, -1, 3).sum(2)
-    count = covered.sum(-1, keepdim=True)
-    rgb = rgb_sum / count.clamp_min(1.0)
-    return torch.cat((rgb, count / covered.shape[-1]), -1)
+    with _single_threaded():
+        fx, fy, cx, cy = intrinsics
+        centres = pixel_centers(height, width, device=c2w.device, dtype=c2w.dtype)
+        offsets = (torch.arange(supersample, dtype=c2w.dtype, device=c2w.device) + 0.5) / supersample - 0.5
+        grid = torch.stack(torch.meshgrid(offsets, offsets, indexing="xy"), -1).reshape(-1, 2)
+        xy = (centres[:, :, None, :] + grid).reshape(-1, 2)
+        cam = torch.stack(((xy[:, 0] - cx) / fx, -(xy[:, 1] - cy) / fy, -torch.ones_like(xy[:, 0])), -1)
+        dirs = _unit(_matvec(c2w[:3, :3], cam))
+        hit = cast(primitives, c2w[:3, 3].expand_as(dirs), dirs)
+        covered = torch.isfinite(hit.depth).to(c2w.dtype).reshape(height, width, -1)
+        rgb_sum = hit.rgb.reshape(height, width, -1, 3).sum(2)
+        count = covered.sum(-1, keepdim=True)
+        rgb = rgb_sum / count.clamp_min(1.0)
+        return torch.cat((rgb, count / covered.shape[-1]), -1)

@@ -52,7 +52,7 @@ def _camera_params(camera_model: str, intrinsics: torch.Tensor | np.ndarray) -> 
     K = np.asarray(intrinsics.detach().cpu() if isinstance(intrinsics, torch.Tensor) else intrinsics, dtype=float)
     if K.shape != (3, 3) or not np.isfinite(K).all():
         raise ColmapError(f"intrinsics must be a finite 3x3 calibration matrix, got shape {K.shape}")
-    fx, fy, cx, cy = K[0, 0], K[1, 1], K[0, 2], K[1, 2]
+    fx, fy, cx, cy = (float(v) for v in (K[0, 0], K[1, 1], K[0, 2], K[1, 2]))
     if fx <= 0 or fy <= 0 or K[0, 1] != 0 or K[1, 0] != 0 or (K[2] != (0, 0, 1)).any():
         raise ColmapError(f"intrinsics must be [[fx, 0, cx], [0, fy, cy], [0, 0, 1]] with fx, fy > 0, got {K.tolist()}")
     if camera_model == "PINHOLE":
