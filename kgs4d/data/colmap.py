@@ -17,7 +17,20 @@ from typing import TYPE_CHECKING, Literal
 import numpy as np
 import torch
 
-from kgs4d.data.frame import Background, Frame, PointCloud, Scene
+from kgs4d.data._common import (
+    BoundsLike,
+    background_option,
+    box_of,
+    check_options,
+    check_train,
+    finish_split,
+    make_bounds,
+    make_frame,
+    scale_intrinsics,
+)
+from kgs4d.data.frame import Frame, PointCloud, Scene
+from kgs4d.data.images import downscaled_size, image_size
+from kgs4d.data.validate import DatasetError
 
 if TYPE_CHECKING:
     import pycolmap
@@ -28,6 +41,7 @@ __all__ = [
     "TimeMode",
     "find_sparse_model",
     "frames_from_reconstruction",
+    "is_colmap",
     "load_colmap",
     "read_colmap_model",
     "run_sfm",
@@ -47,12 +61,25 @@ _PINHOLE = ("SIMPLE_PINHOLE", "PINHOLE")
 _PINHOLE_FAMILY = ("SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
 
 
-class ColmapError(ValueError):
+class ColmapError(DatasetError):
     """A COLMAP model, image folder or SfM run that kgs4d cannot use; the message names the path and the problem."""
 
 
 def _has_model(folder: Path) -> bool:
     return all((folder / f"{n}.bin").is_file() or (folder / f"{n}.txt").is_file() for n in _MODEL_FILES)
+
+
+def is_colmap(root: Path) -> bool:
+    """A COLMAP project: images/ and a sparse model (cameras, images, points3D as .bin or .txt) in sparse/0 or sparse.
+
+    Args:
+        root: the dataset folder.
+
+    Returns:
+        Whether the folder holds that layout.
+    """
+    root = Path(root)
+    return (root / "images").is_dir() and (_has_model(root / "sparse" / "0") or _has_model(root / "sparse"))
 
 
 def find_sparse_model(root: Path) -> Path:
@@ -97,7 +124,12 @@ def _distorted_cameras(reconstruction: pycolmap.Reconstruction) -> list[str]:
 
 
 def frames_from_reconstruction(
-    reconstruction: pycolmap.Reconstruction, image_dir: Path, *, times: TimeMode = "order", source: str = "model"
+    reconstruction: pycolmap.Reconstruction,
+    image_dir: Path,
+    *,
+    times: TimeMode = "order",
+    downscale: int = 1,
+    source: str = "model",
 ) -> tuple[list[Frame], PointCloud]:
     """Frames of the registered images (sorted by name) and the coloured 3D points of a pinhole model.
 
@@ -105,11 +137,12 @@ def frames_from_reconstruction(
         reconstruction: a pycolmap reconstruction whose cameras have no distortion.
         image_dir: folder holding the images, by the names the model gives them.
         times: how frames get their time, see :data:`TimeMode`.
+        downscale: integer factor to shrink images by when they are read; K follows.
         source: what to call the model in error messages (its folder).
 
     Returns:
-        ``(frames, points)``: frames with ``image_path`` set (images are read lazily), and the point cloud
-        (positions [P, 3] and colours in [0, 1] [P, 3]).
+        ``(frames, points)``: frames with ``image_path`` set (images are read on access; their headers are
+        checked against the cameras' sizes now), and the point cloud (positions [P, 3], colours in [0, 1] [P, 3]).
     """
     distorted = _distorted_cameras(reconstruction)
     if distorted:
@@ -129,18 +162,21 @@ def frames_from_reconstruction(
     frames = []
     for i, image in enumerate(images):
         camera = reconstruction.camera(image.camera_id)
+        path = image_dir / image.name
+        size = (int(camera.width), int(camera.height))
+        if image_size(path) != size:
+            found = image_size(path)
+            raise ColmapError(
+                f"{path}: image is {found[0]}x{found[1]}, but {source} gives its camera {size[0]}x{size[1]}"
+            )
+        small = downscaled_size(size[0], size[1], downscale, path)
+        K = scale_intrinsics(camera.calibration_matrix(), small[0] / size[0], small[1] / size[1])
         viewmat = np.eye(4)
         viewmat[:3] = image.cam_from_world().matrix()
         time = i / (len(images) - 1) if times == "order" and len(images) > 1 else 0.0
         frames.append(
-            Frame(
-                viewmat=torch.tensor(viewmat, dtype=torch.float32),
-                K=torch.tensor(camera.calibration_matrix(), dtype=torch.float32),
-                width=int(camera.width),
-                height=int(camera.height),
-                time=time,
-                camera_id=camera_index[image.camera_id],
-                image_path=image_dir / image.name,
+            make_frame(
+                viewmat, K, small, time, camera_id=camera_index[image.camera_id], image_path=path, downscale=downscale
             )
         )
     points = [reconstruction.points3D[pid] for pid in sorted(reconstruction.points3D)]
@@ -224,25 +260,27 @@ def split_every(frames: Sequence[Frame], test_every: int | None) -> tuple[list[F
     return train, test
 
 
-def _bounds(frames: Sequence[Frame], points: PointCloud) -> tuple[torch.Tensor, torch.Tensor]:
-    """Axis-aligned box of the points, or of the camera centres when there are no points."""
+def _default_bounds(frames: Sequence[Frame], points: PointCloud) -> np.ndarray:
+    """Axis-aligned box ``[2, 3]`` of the points, or of the camera centres when there are no points."""
     if points.points.shape[0] > 0:
-        xyz = points.points
-    else:
-        xyz = torch.stack([-(f.viewmat[:3, :3].T @ f.viewmat[:3, 3]) for f in frames])
-    return xyz.amin(0), xyz.amax(0)
+        return box_of(points.points.double().numpy())
+    centres = [-(f.viewmat[:3, :3].T @ f.viewmat[:3, 3]).double().numpy() for f in frames]
+    return box_of(np.stack(centres), pad=0.1)
 
 
 def load_colmap(
-    root: Path,
+    root: Path | str,
     *,
+    downscale: int = 1,
+    background: str = "white",
+    cache: bool = True,
+    bounds: BoundsLike | None = None,
     sparse_dir: Path | None = None,
     image_dir: Path | None = None,
     test_every: int | None = 8,
     times: TimeMode = "order",
     undistort: bool = True,
     undistorted_dir: Path | None = None,
-    background: Background = "white",
 ) -> Scene:
     """Load a COLMAP project as a :class:`~kgs4d.data.frame.Scene`.
 
@@ -252,18 +290,22 @@ def load_colmap(
 
     Args:
         root: project folder.
+        downscale: integer factor to shrink images by; K follows.
+        background: ``"white"``, ``"black"`` or ``"random"`` (COLMAP images have no alpha: it only shows where
+            the render is empty).
+        cache: read every image once now instead of on access.
+        bounds: scene box ``(min, max)``; default the box of the model's points.
         sparse_dir: the sparse model, found by :func:`find_sparse_model` when ``None``.
         image_dir: the images, ``root/images`` when ``None``.
         test_every: every ``test_every``-th image (sorted by name) goes to the test split; ``None`` for none.
         times: how frames get their time, see :data:`TimeMode`.
         undistort: undistort a model with distortion; when ``False`` such a model raises :class:`ColmapError`.
         undistorted_dir: where to write the undistorted model and images.
-        background: background option of the scene (COLMAP images have no alpha, so it matters little).
 
     Returns:
         The scene: train and test frames (val empty), the model's points as initial point cloud and their box.
     """
-    root = Path(root)
+    root = check_options(root, downscale, background)
     sparse = Path(sparse_dir) if sparse_dir is not None else find_sparse_model(root)
     images = Path(image_dir) if image_dir is not None else root / "images"
     if not images.is_dir():
@@ -274,11 +316,22 @@ def load_colmap(
             raise ColmapError(
                 f"{sparse}: {', '.join(_distorted_cameras(reconstruction))} has lens distortion and undistort=False"
             )
-        sparse, images = undistort_colmap_model(sparse, images, undistorted_dir or root / "undistorted")
+        sparse, images = undistort_colmap_model(sparse, images, Path(undistorted_dir or root / "undistorted"))
         reconstruction = _read_reconstruction(sparse)
-    frames, points = frames_from_reconstruction(reconstruction, images, times=times, source=str(sparse))
+    frames, points = frames_from_reconstruction(
+        reconstruction, images, times=times, downscale=downscale, source=str(sparse)
+    )
     train, test = split_every(frames, test_every)
-    return Scene(root, train, [], test, _bounds(frames, points), points, background)
+    check_train(train, sparse)
+    return Scene(
+        root=root,
+        train=finish_split(train, cache),
+        val=[],
+        test=finish_split(test, cache),
+        bounds=make_bounds(bounds, _default_bounds(frames, points)),
+        points=points,
+        background=background_option(background),
+    )
 
 
 def run_sfm(

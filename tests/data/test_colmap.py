@@ -8,9 +8,11 @@ import torch
 from PIL import Image
 
 from kgs4d.camera import pixel_centers
+from kgs4d.data import DatasetError, frame_pixels
 from kgs4d.data.colmap import (
     ColmapError,
     find_sparse_model,
+    is_colmap,
     load_colmap,
     read_colmap_model,
     split_every,
@@ -140,11 +142,35 @@ def test_load_colmap_splits_and_bounds(project: Path) -> None:
     assert [f.image_path.name for f in scene.test] == ["a.png", "c.png"]
     assert [f.image_path.name for f in scene.train] == ["b.png"]
     assert scene.val == []
-    torch.testing.assert_close(scene.bounds[0], torch.tensor([-0.2, 0.1, -0.1]))
-    torch.testing.assert_close(scene.bounds[1], torch.tensor([0.1, 0.2, 0.3]))
+    # The box of the points, with a 1e-3 margin.
+    torch.testing.assert_close(scene.bounds[0], torch.tensor([-0.2, 0.1, -0.1]), atol=1.1e-3, rtol=0)
+    torch.testing.assert_close(scene.bounds[1], torch.tensor([0.1, 0.2, 0.3]), atol=1.1e-3, rtol=0)
+    assert (scene.bounds[0] < torch.tensor([-0.2, 0.1, -0.1])).all()
+    assert all(f.image is not None and f.image.shape == (H, W, 3) for f in scene.train + scene.test)
     assert len(load_colmap(project, test_every=None).train) == 3
     zero = load_colmap(project, test_every=None, times="zero")
     assert [f.time for f in zero.train] == [0.0, 0.0, 0.0]
+
+
+def test_load_colmap_downscales_and_reads_lazily(project: Path) -> None:
+    full = load_colmap(project, test_every=None)
+    half = load_colmap(project, test_every=None, downscale=2, cache=False)
+    for a, b in zip(full.train, half.train, strict=True):
+        assert (b.width, b.height) == (W // 2, H // 2) and b.image is None
+        torch.testing.assert_close(b.K[:2], a.K[:2] / 2)
+        torch.testing.assert_close(b.viewmat, a.viewmat)
+        assert frame_pixels(b).shape == (H // 2, W // 2, 3)
+    with pytest.raises(ValueError, match="downscale"):
+        load_colmap(project, downscale=0)
+
+
+def test_is_colmap(project: Path, tmp_path: Path) -> None:
+    assert is_colmap(project)
+    assert not is_colmap(project / "images")
+    flat = _write_text_model(tmp_path / "flat" / "sparse")
+    assert not is_colmap(flat.parent)  # no images/
+    _write_images(flat.parent / "images")
+    assert is_colmap(flat.parent)
 
 
 def test_split_every_is_llffhold() -> None:
@@ -246,4 +272,7 @@ def test_reading_errors_name_the_problem(project: Path, tmp_path: Path) -> None:
         read_colmap_model(project / "sparse" / "0", project / "images", times="fps")  # type: ignore[arg-type]
     with pytest.raises(ColmapError, match="test_every"):
         split_every([], 1)
-    assert isinstance(ColmapError("x"), ValueError)
+    Image.fromarray(np.zeros((10, 12, 3), np.uint8)).save(project / "images" / "b.png")
+    with pytest.raises(ColmapError, match=r"b.png: image is 12x10, but .* gives its camera 64x48"):
+        read_colmap_model(project / "sparse" / "0", project / "images")
+    assert isinstance(ColmapError("x"), DatasetError) and isinstance(ColmapError("x"), ValueError)
