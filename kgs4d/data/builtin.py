@@ -176,7 +176,7 @@ def _split_times(config: BuiltinSceneConfig) -> dict[str, np.ndarray]:
 
 def _to_rgba8(rgba: torch.Tensor) -> np.ndarray:
     """Quantise straight-alpha RGBA in [0, 1] to uint8, with colour exactly zero where alpha is zero."""
-    pixels = (rgba.clamp(0.0, 1.0) * 255.0).round().to(torch.uint8).numpy()
+    pixels = np.round(np.clip(rgba.numpy(), 0.0, 1.0) * 255.0).astype(np.uint8)  # numpy: no torch threads
     pixels[pixels[..., 3] == 0, :3] = 0
     return pixels
 

@@ -87,7 +87,7 @@ def room_views(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, list[np.
     intrinsics = (FOCAL, FOCAL, WIDTH / 2, HEIGHT / 2)
     for i, c2w in enumerate(poses):
         rgba = render_view(room, torch.from_numpy(c2w), intrinsics, WIDTH, HEIGHT, supersample=2)
-        pixels = (rgba[..., :3].clamp(0, 1) * 255).round().to(torch.uint8).numpy()
+        pixels = np.round(np.clip(rgba[..., :3].numpy(), 0, 1) * 255).astype(np.uint8)
         Image.fromarray(pixels).save(folder / f"img_{i:03d}.png")
     return folder, poses
 
