@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 from kgs4d.data.builtin import BuiltinSceneConfig, builtin_scene_path, make_builtin_scene, render_builtin_view
+from kgs4d.data.colmap import ColmapError, is_colmap, load_colmap, read_colmap_model, run_sfm, undistort_colmap_model
 from kgs4d.data.dnerf import DNERF_BOUNDS, is_dnerf, load_dnerf
 from kgs4d.data.formats import FORMATS, detect_format, load_scene
 from kgs4d.data.frame import (
@@ -26,6 +27,7 @@ from kgs4d.data.validate import DatasetError, MissingFileError
 __all__ = [
     "Background",
     "BuiltinSceneConfig",
+    "ColmapError",
     "DNERF_BOUNDS",
     "DatasetError",
     "FORMATS",
@@ -43,9 +45,11 @@ __all__ = [
     "frame_rgb",
     "image_size",
     "init_gaussians",
+    "is_colmap",
     "is_dnerf",
     "is_hypernerf",
     "is_panoptic",
+    "load_colmap",
     "load_dnerf",
     "load_hypernerf",
     "load_panoptic",
@@ -53,8 +57,11 @@ __all__ = [
     "make_builtin_scene",
     "nearest_neighbor_distances",
     "random_points",
+    "read_colmap_model",
     "read_image",
     "read_mask",
     "read_ply",
     "render_builtin_view",
+    "run_sfm",
+    "undistort_colmap_model",
 ]

@@ -6,6 +6,7 @@ from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
+from kgs4d.data.colmap import is_colmap, load_colmap
 from kgs4d.data.dnerf import is_dnerf, load_dnerf
 from kgs4d.data.frame import Scene
 from kgs4d.data.hypernerf import is_hypernerf, load_hypernerf
@@ -18,6 +19,7 @@ FORMATS: dict[str, tuple[Callable[[Path], bool], Callable[..., Scene]]] = {
     "dnerf": (is_dnerf, load_dnerf),
     "hypernerf": (is_hypernerf, load_hypernerf),
     "panoptic": (is_panoptic, load_panoptic),
+    "colmap": (is_colmap, load_colmap),
 }
 """Format name -> (detector, loader). A detector takes the dataset folder and says whether the format's files are
 there; its docstring names them (for the error message). The first match in this order wins."""

@@ -276,3 +276,10 @@ def test_reading_errors_name_the_problem(project: Path, tmp_path: Path) -> None:
     with pytest.raises(ColmapError, match=r"b.png: image is 12x10, but .* gives its camera 64x48"):
         read_colmap_model(project / "sparse" / "0", project / "images")
     assert isinstance(ColmapError("x"), DatasetError) and isinstance(ColmapError("x"), ValueError)
+
+
+def test_load_scene_detects_colmap(project: Path) -> None:
+    from kgs4d.data import detect_format, load_scene
+
+    assert detect_format(project) == "colmap"
+    assert len(load_scene(project, test_every=None).train) == 3
