@@ -1,0 +1,100 @@
+"""Train and evaluate one D-NeRF scene with one method; results as JSON with the machine's description.
+
+CPU protocol (default): 400x400 (downscale 2), preset ``dnerf-cpu`` (at most about an hour a scene on 2 cores).
+GPU protocol of the paper: 800x800, 30k steps, preset ``dnerf``:
+
+    python benchmarks/train_dnerf.py --data ../shared/data/dnerf --scene lego --method hybrid
+    python benchmarks/train_dnerf.py --data ../shared/data/dnerf --scene lego --method hybrid --preset gpu --device cuda
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import json
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+import torch
+
+PROTOCOLS = {"cpu": ("dnerf-cpu", 2), "gpu": ("dnerf", 1)}
+"""``--preset`` -> (training preset, image downscale)."""
+
+
+def machine() -> dict:
+    info = {
+        "platform": platform.platform(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+        "cpu_count": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+    }
+    if torch.cuda.is_available():
+        info["cuda_device"] = torch.cuda.get_device_name(0)
+    return info
+
+
+def build_config(preset_name: str, method: str, iterations: int | None, device: str, seed: int):
+    from kgs4d.train import preset
+
+    config = dataclasses.replace(preset(preset_name), method=method, device=device, seed=seed)
+    if iterations is not None:
+        config = dataclasses.replace(
+            config, iterations=iterations, coarse_iterations=min(config.coarse_iterations, iterations // 4)
+        )
+    return config
+
+
+def run(args: argparse.Namespace) -> dict:
+    from kgs4d.data import load_dnerf
+    from kgs4d.eval import evaluate, write_report
+    from kgs4d.export import save_model
+    from kgs4d.train import Trainer, config_to_dict
+
+    preset_name, downscale = PROTOCOLS[args.preset]
+    downscale = args.downscale or downscale
+    scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
+    config = build_config(preset_name, args.method, args.iterations, args.device, args.seed)
+    out = args.out / f"{args.scene}_{args.method}_{args.preset}"
+    start = time.perf_counter()
+    trainer = Trainer(scene, config, out, stream=sys.stderr)
+    summary = trainer.train()
+    result = evaluate(trainer.model, scene, trainer.rasterize_fn, background="white", out_dir=out / "renders")
+    save_model(trainer.model, config, scene.bounds, out / "model.kgs4d")
+    record = {
+        "scene": args.scene,
+        "method": args.method,
+        "protocol": args.preset,
+        "resolution": [scene.train[0].width, scene.train[0].height],
+        "wall_time_s": time.perf_counter() - start,
+        **summary,
+        **result,
+        "config": config_to_dict(config),
+        "machine": machine(),
+    }
+    write_report(record, out)
+    return record
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("--data", type=Path, required=True, help="folder holding the D-NeRF scenes")
+    parser.add_argument("--scene", required=True)
+    parser.add_argument("--method", default="hybrid")
+    parser.add_argument("--preset", default="cpu", choices=sorted(PROTOCOLS))
+    parser.add_argument("--iterations", type=int, default=None)
+    parser.add_argument("--downscale", type=int, default=None, help="override the protocol's downscale")
+    parser.add_argument("--device", default="cpu")
+    parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--out", type=Path, default=Path("runs/bench"))
+    args = parser.parse_args(argv)
+    record = run(args)
+    print(json.dumps({k: v for k, v in record.items() if k not in ("per_view", "config")}, indent=2))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

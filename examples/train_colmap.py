@@ -1,0 +1,42 @@
+"""Train on a COLMAP reconstruction of a video (images/ + sparse/0, times from the frame order).
+
+python examples/train_colmap.py --data path/to/colmap_scene --out runs/colmap
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from kgs4d.data.colmap import load_colmap
+from kgs4d.eval import evaluate, write_report
+from kgs4d.train import Trainer, preset
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--data", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--method", default="hybrid")
+    parser.add_argument("--downscale", type=int, default=1)
+    parser.add_argument("--iterations", type=int, default=None)
+    parser.add_argument("--device", default="cpu")
+    args = parser.parse_args()
+
+    scene = load_colmap(args.data, downscale=args.downscale, background="black")
+    config = dataclasses.replace(preset("colmap"), method=args.method, device=args.device)
+    if args.iterations is not None:
+        config = dataclasses.replace(
+            config, iterations=args.iterations, coarse_iterations=min(config.coarse_iterations, args.iterations // 4)
+        )
+    trainer = Trainer(scene, config, args.out, stream=sys.stderr)
+    summary = trainer.train()
+    if len(scene.test):
+        result = evaluate(trainer.model, scene, trainer.rasterize_fn, background=config.background)
+        write_report({"method": args.method, **summary, **result}, args.out)
+
+
+if __name__ == "__main__":
+    main()

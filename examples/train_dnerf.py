@@ -1,0 +1,43 @@
+"""Train on a D-NeRF scene with the library API: 400x400 (downscale 2), white background, the CPU preset.
+
+python examples/train_dnerf.py --data ../shared/data/dnerf/lego --out runs/lego
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import sys
+from pathlib import Path
+
+from kgs4d.data import load_dnerf
+from kgs4d.eval import evaluate, write_report
+from kgs4d.export import save_model
+from kgs4d.train import Trainer, preset
+
+
+def main() -> None:
+    parser = argparse.ArgumentParser()
+    parser.add_argument("--data", type=Path, required=True)
+    parser.add_argument("--out", type=Path, required=True)
+    parser.add_argument("--method", default="hybrid")
+    parser.add_argument("--preset", default="dnerf-cpu", choices=("dnerf-cpu", "dnerf"))
+    parser.add_argument("--downscale", type=int, default=2)
+    parser.add_argument("--iterations", type=int, default=None)
+    args = parser.parse_args()
+
+    scene = load_dnerf(args.data, downscale=args.downscale, background="white")
+    config = dataclasses.replace(preset(args.preset), method=args.method)
+    if args.iterations is not None:
+        config = dataclasses.replace(
+            config, iterations=args.iterations, coarse_iterations=min(config.coarse_iterations, args.iterations // 4)
+        )
+    trainer = Trainer(scene, config, args.out, stream=sys.stderr)
+    summary = trainer.train()
+    result = evaluate(trainer.model, scene, trainer.rasterize_fn, background="white")
+    write_report({"method": args.method, **summary, **result}, args.out)
+    save_model(trainer.model, config, scene.bounds, args.out / "model.kgs4d")
+
+
+if __name__ == "__main__":
+    main()
