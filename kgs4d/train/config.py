@@ -85,6 +85,8 @@ class TrainConfig:
         background: background of training renders and targets.
         init_opacity: opacity of the initial Gaussians.
         init_points: random initial points when the scene has no point cloud.
+        init_mode: ``"auto"`` (scene points, else random), ``"random"``, or ``"carve"`` (scene points, else random
+            points on the training masks' foreground; see :func:`kgs4d.train.setup.initial_points`).
         optim: learning rates.
         strategy: densification hyperparameters (its ``max_gaussians`` is the hard budget).
         log_every: steps between progress lines and JSONL records.
@@ -105,6 +107,7 @@ class TrainConfig:
     background: Literal["white", "black", "random"] = "white"
     init_opacity: float = 0.1
     init_points: int = 2000
+    init_mode: Literal["auto", "random", "carve"] = "auto"
     optim: OptimConfig = OptimConfig()
     strategy: DefaultStrategy = DefaultStrategy()
     log_every: int = 100
@@ -135,6 +138,8 @@ def _check_config(c: TrainConfig) -> None:
         problems.append(f"background must be 'white', 'black' or 'random', got {c.background!r}")
     if not 0.0 < c.init_opacity < 1.0:
         problems.append(f"init_opacity must lie in (0, 1), got {c.init_opacity}")
+    if c.init_mode not in ("auto", "random", "carve"):
+        problems.append(f"init_mode must be 'auto', 'random' or 'carve', got {c.init_mode!r}")
     if c.log_every < 1 or c.checkpoint_every < 0:
         problems.append("log_every must be >= 1 and checkpoint_every >= 0")
     for name in ("means", "quats", "scales", "opacities", "sh0", "shN", "field"):

@@ -65,6 +65,7 @@ def _dnerf_cpu() -> TrainConfig:
         background="white",
         sh_degree=1,
         sh_degree_interval=1000,
+        init_mode="carve",
         optim=_fast_optim(),
         strategy=DefaultStrategy(
             refine_start_iter=200, refine_stop_iter=2000, refine_every=100, reset_every=0, max_gaussians=20_000
@@ -98,6 +99,7 @@ def _builtin() -> TrainConfig:
         sh_degree=1,
         sh_degree_interval=300,
         init_points=1000,
+        init_mode="carve",
         optim=_fast_optim(),
         strategy=DefaultStrategy(
             refine_start_iter=100, refine_stop_iter=450, refine_every=50, reset_every=0, max_gaussians=3000

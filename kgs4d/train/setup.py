@@ -73,19 +73,35 @@ def default_init_fn(points: PointCloud, sh_degree: int, opacity: float) -> dict[
     return init(points, sh_degree=sh_degree, opacity=opacity)
 
 
-def initial_points(scene: Scene, n_random: int, budget: int, generator: torch.Generator) -> PointCloud:
-    """The scene's point cloud, or ``n_random`` uniform points in its bounds; subsampled to ``budget`` (if > 0).
+def initial_points(
+    scene: Scene, n_random: int, budget: int, generator: torch.Generator, mode: str = "auto"
+) -> PointCloud:
+    """The initial point cloud, subsampled to ``budget`` (if > 0).
+
+    ``mode="auto"``: the scene's point cloud, else ``n_random`` uniform points in the bounds (4D-GS's D-NeRF
+    protocol). ``mode="random"``: always random points. ``mode="carve"``: the scene's point cloud, else
+    ``n_random`` random points on the training masks' foreground (:func:`kgs4d.train.carve.carve_points`),
+    falling back to random points for frames without alpha.
 
     Args:
         scene: the scene.
         n_random: points to draw when the scene has none.
         budget: largest number of points (0 for no limit).
         generator: random generator.
+        mode: ``"auto"``, ``"random"`` or ``"carve"``.
 
     Returns:
         The initial points.
     """
-    if scene.points is not None and scene.points.points.shape[0] > 0:
+    carved = None
+    has_points = scene.points is not None and scene.points.points.shape[0] > 0
+    if mode == "carve" and not has_points:
+        from kgs4d.train.carve import carve_points
+
+        carved = carve_points(scene.train, scene.bounds, n_random, generator)
+    if carved is not None:
+        pts, cols = carved.points, carved.colors
+    elif has_points and mode != "random" and scene.points is not None:
         pts, cols = scene.points.points.float(), scene.points.colors.float()
     else:
         from kgs4d.data import random_points

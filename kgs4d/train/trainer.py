@@ -76,7 +76,9 @@ class Trainer:
         self.generator = torch.Generator().manual_seed(config.seed)
         with torch.random.fork_rng(devices=[]):
             torch.manual_seed(config.seed)
-            points = initial_points(scene, config.init_points, config.strategy.max_gaussians, self.generator)
+            points = initial_points(
+                scene, config.init_points, config.strategy.max_gaussians, self.generator, config.init_mode
+            )
             splats = (init_fn or default_init_fn)(points, config.sh_degree, config.init_opacity)
             field = self.field_factory(config.method, scene.bounds, config.field_overrides)
         self.model = DynamicGaussians(splats, field, config.sh_degree).to(self.device)
