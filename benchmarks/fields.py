@@ -97,7 +97,17 @@ def _worker(name: str, n: int, args) -> None:
         for _ in range(2):
             field.zero_grad(set_to_none=True)
             _step(field, means, quats, scales)
-    print(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss)
+    print(_peak_rss_kib())
+
+
+def _peak_rss_kib() -> int:
+    """This process's peak resident set (KiB): VmHWM, which exec resets; ``ru_maxrss`` would include the parent's."""
+    status = Path("/proc/self/status")
+    if status.exists():
+        for line in status.read_text().splitlines():
+            if line.startswith("VmHWM:"):
+                return int(line.split()[1])
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
 
 
 def _cpu_peak_mib(name: str, n: int, args) -> float:
