@@ -23,13 +23,13 @@ from kgs4d.features.registry import FIELDS, field_config, make_field
 from kgs4d.features.static import StaticConfig, StaticField
 
 __all__ = [
-    "FIELDS",
     "D3DGSConfig",
     "D3DGSField",
     "DeformationField",
     "DeformedGaussians",
     "DynamicFeatureAdapter",
     "EmbeddingInit",
+    "FIELDS",
     "HexPlaneConfig",
     "HexPlaneEncoder",
     "HexPlaneField",

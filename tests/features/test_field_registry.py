@@ -78,3 +78,12 @@ def test_parameter_count_by_hand():
     assert make_field("hybrid", **SMALL_HYBRID).num_parameters == total
     no_spatial = total - spatial - (d * 32)
     assert make_field("hybrid-no-spatial", **SMALL_HYBRID).num_parameters == no_spatial
+
+
+def test_public_api_surface():
+    import kgs4d.features as features
+
+    assert features.__all__ == sorted(features.__all__)
+    assert {"DeformationField", "DeformedGaussians", "FIELDS", "make_field", "HybridField"} <= set(features.__all__)
+    for name in features.__all__:
+        assert getattr(features, name) is not None
