@@ -1,0 +1,48 @@
+from __future__ import annotations
+
+import torch
+
+from kgs4d.data import init_gaussians
+from kgs4d.train import DynamicGaussians
+from tests.train.fake_raster import fake_rasterization
+from tests.train.fakes import TinyField
+
+
+def _model(tiny_scene):
+    splats = init_gaussians(tiny_scene.points, sh_degree=1, opacity=0.5)
+    field = TinyField()
+    with torch.no_grad():
+        field.net[2].weight.normal_(0, 0.3)
+    return DynamicGaussians(splats, field, sh_degree=1)
+
+
+def test_views_at_different_times_render_like_one_by_one(tiny_scene):
+    model = _model(tiny_scene)
+    frames = tiny_scene.train[:3]
+    vm = torch.stack([f.viewmat for f in frames])
+    K = torch.stack([f.K for f in frames])
+    t = torch.tensor([0.0, 0.5, 1.0])
+    with torch.no_grad():
+        batched, _, meta = model.render(vm, K, t, 16, 16, fake_rasterization, torch.ones(3))
+        single = torch.cat(
+            [model.render(vm[i : i + 1], K[i : i + 1], t[i : i + 1], 16, 16, fake_rasterization, torch.ones(3))[0]
+             for i in range(3)]
+        )  # fmt: skip
+    assert batched.shape == (3, 16, 16, 3)
+    torch.testing.assert_close(batched, single)
+    assert meta["means2d"].shape[-2:] == (model.num_gaussians, 2)
+    shared = model.render(vm, K, torch.full((3,), 0.5), 16, 16, fake_rasterization, torch.ones(3))[0]
+    assert not torch.allclose(shared[0], batched[0])  # time matters
+
+
+def test_coarse_stage_ignores_the_field(tiny_scene):
+    model = _model(tiny_scene)
+    f = tiny_scene.train[0]
+    args = (f.viewmat[None], f.K[None], torch.tensor([0.9]), 16, 16, fake_rasterization, torch.ones(3))
+    with torch.no_grad():
+        static = model.render(*args, use_field=False)[0]
+        moved = model.render(*args)[0]
+        canonical = DynamicGaussians(dict(model.splats.items()), None, 1).render(*args)[0]
+    torch.testing.assert_close(static, canonical)
+    assert not torch.allclose(static, moved)
+    assert model.nbytes() > canonical.numel()  # Gaussians + field
