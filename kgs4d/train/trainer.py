@@ -39,6 +39,14 @@ def frame_batch(frames: list[Frame], device: torch.device) -> tuple[torch.Tensor
     return viewmats, Ks, times
 
 
+def _with_embedding_count(config: TrainConfig, n: int) -> TrainConfig:
+    """Fields with a per-Gaussian embedding (``f_init="embedding"``) are sized to the initial Gaussians."""
+    overrides = dict(config.field_overrides)
+    if overrides.get("f_init") != "embedding" or "num_gaussians" in overrides:
+        return config
+    return dataclasses.replace(config, field_overrides={**overrides, "num_gaussians": n})
+
+
 class Trainer:
     """Trains canonical Gaussians and a deformation field on a scene.
 
@@ -80,6 +88,8 @@ class Trainer:
                 scene, config.init_points, config.strategy.max_gaussians, self.generator, config.init_mode
             )
             splats = (init_fn or default_init_fn)(points, config.sh_degree, config.init_opacity)
+            config = _with_embedding_count(config, int(splats["means"].shape[0]))
+            self.config = config
             field = self.field_factory(config.method, scene.bounds, config.field_overrides)
         self.model = DynamicGaussians(splats, field, config.sh_degree).to(self.device)
         self.scene_scale = scene_scale(scene)

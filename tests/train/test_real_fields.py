@@ -1,0 +1,41 @@
+"""The trainer with the real field registry (small fields) and the fake splatter: densification, resume, export."""
+
+from __future__ import annotations
+
+import dataclasses
+
+import pytest
+import torch
+
+from kgs4d.export import gaussians_at, load_model, save_model
+from kgs4d.train import Trainer
+from tests.train.fake_raster import fake_rasterization
+
+SMALL_HYBRID = {
+    "f_init": "embedding", "feature_dim": 8, "module_hidden": 16, "branch_width": 16, "fusion_hidden": 16,
+    "fusion_dim": 16, "head_hidden": 16,
+}  # fmt: skip
+
+
+@pytest.mark.parametrize("method", ["hybrid", "hexplane"])
+def test_real_field_densifies_resumes_and_exports(tmp_path, tiny_scene, tiny_config, method):
+    overrides = SMALL_HYBRID if method == "hybrid" else {"hexplane": {"feature_dim": 4, "resolution": (8, 8, 8, 4)}}
+    cfg = dataclasses.replace(tiny_config, method=method, field_overrides=overrides, iterations=10)
+    full = Trainer(tiny_scene, cfg, tmp_path / "full", rasterize_fn=fake_rasterization)
+    full.train()
+    assert full.model.num_gaussians != 100  # densified: a per-Gaussian embedding had to follow
+    if method == "hybrid":
+        emb = full.model.field.f_init.weight
+        assert emb.shape[0] == full.model.num_gaussians
+        assert full.field_optimizer.state[emb]["exp_avg"].shape == emb.shape
+    part = Trainer(tiny_scene, cfg, tmp_path / "part", rasterize_fn=fake_rasterization)
+    part.train(until=6)
+    resumed = Trainer.resume(part.save_checkpoint(), tiny_scene, rasterize_fn=fake_rasterization)
+    resumed.train()
+    for (ka, a), (kb, b) in zip(full.model.state_dict().items(), resumed.model.state_dict().items(), strict=True):
+        assert ka == kb and torch.equal(a, b), ka
+    path = save_model(full.model, full.config, tiny_scene.bounds, tmp_path / "m.kgs4d")
+    model, _, _ = load_model(path)
+    for t in (0.1, 0.8):
+        a, b = gaussians_at(full.model, t), gaussians_at(model, t)
+        assert all(torch.equal(a[k], b[k]) for k in a)
