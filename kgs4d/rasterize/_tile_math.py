@@ -1,9 +1,14 @@
 """Per-chunk arithmetic of the compositing stage: forward evaluation and the hand-written backward.
 
-A chunk is ``n`` tiles padded to the same number ``K`` of depth-sorted intersections; every tensor here is
-``[n, K, P]`` with ``P = tile_size^2`` pixels (row-major inside the tile). Coordinates are tile-local, centred on
-the tile, so that the Gaussian exponent is one small matrix product with a fixed quadratic basis of the pixel
-offsets: ``power = q @ basis`` with ``q`` the six coefficients of the quadratic form in ``(px, py)``.
+A chunk is ``n`` tiles padded to the same number ``K`` of depth-sorted intersections. Per-pair tensors are
+``[n, P, K]``: ``P = tile_size^2`` pixels (row-major inside the tile), depth last so that the running products
+and sums along depth are contiguous. Coordinates are tile-local and centred on the tile, so that the log-alpha
+of every pair is one small matrix product ``basis^T @ coeffs``: six quadratic terms of the pixel offset
+(``log(opacity) - power``) plus one-hot row/column terms that push pixels outside a Gaussian's box (or outside
+the image) to ``-BIG``. The remaining per-pair work is a few in-place passes.
+
+``power`` is never negative in exact arithmetic (the conic is positive definite after ``eps2d``), so gsplat's
+``power < 0`` skip only guards rounding; here such a pair keeps ``exp(-power)`` (at most ``1 + 1e-6``).
 """
 
 from __future__ import annotations
@@ -11,62 +16,83 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import torch
+import torch.nn.functional as F
 
 ALPHA_MAX = 0.99
 ALPHA_MIN = 1.0 / 255.0
 T_MIN = 1e-4
+_BIG = 1e4  # log-alpha penalty outside a box: exp(-1e4) == 0 in float32 and float64
+_TINY_OPACITY = 1e-30
+_LOG_ALPHA_FLOOR = -30.0  # exp(-30) < 1 / 255
+_NO_CLAMP_OPACITY = 0.98
 
 # Columns of the per-Gaussian table: x, y, conic a, b, c, opacity, radius x, radius y, colours..., 1.
-_N_GEOM = 8
+N_GEOM = 8
 
 
 class ChunkState(NamedTuple):
-    """What the backward of one chunk needs from the (recomputed) forward."""
+    """What the backward of one chunk needs from its forward (kept, or recomputed)."""
 
-    geom: torch.Tensor  # [n, K, 5]: tile-local x, y and conic a, b, c
+    geom: torch.Tensor  # [n, K, 6]: tile-local x, y, conic a, b, c, opacity
     feats: torch.Tensor  # [n, K, D + 1]: colours and a column of ones
-    gauss: torch.Tensor  # [n, K, P]: exp(-power)
-    alpha: torch.Tensor  # [n, K, P]: alpha after clamp and thresholds (0 where skipped)
-    one_minus: torch.Tensor  # [n, K, P]: 1 - alpha
-    t_before: torch.Tensor  # [n, K, P]: transmittance in front of each Gaussian
-    contrib: torch.Tensor  # [n, K, P] bool: before the stop
-    weights: torch.Tensor  # [n, K, P]: alpha * t_before where contributing, else 0
+    weights: torch.Tensor  # [n, P, K]: alpha * transmittance in front, 0 where skipped or from the stop on
+    odds: torch.Tensor  # [n, P, K]: alpha / (1 - alpha), 0 where skipped
+    unclamped: torch.Tensor | None  # [n, P, K]: 1 where alpha < 0.99, 0 where clamped; None if none can clamp
 
 
-def quadratic_basis(tile_size: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-    """``[1, px, py, px^2, px py, py^2]`` at the tile-centred pixel centres, [6, P]."""
+def _just_below(value: float, dtype: torch.dtype) -> float:
+    """The largest number of ``dtype`` below ``value``, so that ``x > result`` means ``x >= value``."""
+    v = torch.tensor(value, dtype=dtype)
+    return float(torch.nextafter(v, torch.zeros_like(v)))
+
+
+def extended_basis(tile_size: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
+    """``[1, px, py, px^2, px py, py^2, onehot(col), onehot(row)]`` per tile-centred pixel, [6 + 2 ts, P]."""
     offs = torch.arange(tile_size, device=device, dtype=dtype) + 0.5 - 0.5 * tile_size
     py, px = torch.meshgrid(offs, offs, indexing="ij")
     px, py = px.reshape(-1), py.reshape(-1)
-    return torch.stack([torch.ones_like(px), px, py, px * px, px * py, py * py])
+    eye = torch.eye(tile_size, device=device, dtype=dtype)
+    onehot_col = eye.repeat(1, tile_size)  # [ts, P]: pixel p has column p % ts
+    onehot_row = eye.repeat_interleave(tile_size, dim=1)  # [ts, P]: pixel p has row p // ts
+    quad = torch.stack([torch.ones_like(px), px, py, px * px, px * py, py * py])
+    return torch.cat([quad, onehot_col, onehot_row], dim=0)
 
 
-def _quadratic_coeffs(geom: torch.Tensor) -> torch.Tensor:
-    """Coefficients of ``0.5 (a dx^2 + c dy^2) + b dx dy`` with ``dx = x - px`` in the basis, [n, K, 6]."""
-    x, y, a, b, c = geom.unbind(-1)
-    return torch.stack(
-        [0.5 * a * x * x + 0.5 * c * y * y + b * x * y, -(a * x + b * y), -(c * y + b * x), 0.5 * a, b, 0.5 * c],
-        dim=-1,
-    )
+def _box_penalty(
+    centred: torch.Tensor, radii: torch.Tensor, origin: torch.Tensor, tile_size: int, limit: int
+) -> torch.Tensor:
+    """``-BIG`` for pixel columns (rows) outside each Gaussian's box or the image, else 0, [n, ts, K]."""
+    cols = torch.arange(tile_size, device=centred.device)
+    offs = cols.to(centred.dtype) + 0.5 - 0.5 * tile_size
+    inside = (centred[:, None, :] - offs[:, None]).abs() < radii[:, None, :]
+    inside &= (origin[:, None] + cols < limit)[:, :, None]
+    return (~inside).to(centred.dtype) * -_BIG
 
 
-def _box_mask(
+def _log_alpha_coeffs(
     geom: torch.Tensor, radii: torch.Tensor, origin: torch.Tensor, tile_size: int, width: int, height: int
 ) -> torch.Tensor:
-    """Pixels whose centres lie strictly inside each Gaussian's box and inside the image, [n, K, P] bool."""
-    n, k = geom.shape[:2]
-    cols = torch.arange(tile_size, device=geom.device)
-    offs = cols.to(geom.dtype) + 0.5 - 0.5 * tile_size
-    in_x = (geom[..., 0, None] - offs).abs() < radii[..., 0, None]
-    in_y = (geom[..., 1, None] - offs).abs() < radii[..., 1, None]
-    in_x &= (origin[:, 0, None] + cols < width)[:, None, :]
-    in_y &= (origin[:, 1, None] + cols < height)[:, None, :]
-    return (in_y[..., :, None] & in_x[..., None, :]).reshape(n, k, tile_size * tile_size)
+    """Coefficients of ``log(opacity) - power - penalties`` in :func:`extended_basis`, [n, 6 + 2 ts, K]."""
+    x, y, a, b, c, o = geom.unbind(-1)
+    quad = torch.stack(
+        [
+            torch.log(o.clamp_min(_TINY_OPACITY)) - (0.5 * a * x * x + 0.5 * c * y * y + b * x * y),
+            a * x + b * y,
+            c * y + b * x,
+            -0.5 * a,
+            -b,
+            -0.5 * c,
+        ],
+        dim=1,
+    )
+    pen_x = _box_penalty(x, radii[..., 0], origin[:, 0], tile_size, width)
+    pen_y = _box_penalty(y, radii[..., 1], origin[:, 1], tile_size, height)
+    return torch.cat([quad, pen_x, pen_y], dim=1)
 
 
 def chunk_forward(
     table: torch.Tensor,
-    gid: torch.Tensor,
+    rows: torch.Tensor,
     origin: torch.Tensor,
     basis: torch.Tensor,
     tile_size: int,
@@ -76,65 +102,67 @@ def chunk_forward(
     """Evaluate and composite one chunk front to back.
 
     Args:
-        table: per-Gaussian rows (see ``_N_GEOM``), [I * N + 1, 9 + D]; the last row is an empty dummy.
-        gid: table row of each slot (dummy for padding), [n, K].
+        table: per-Gaussian rows (see ``N_GEOM``), [I * N + 1, 9 + D]; the last row is an empty dummy.
+        rows: table row of each slot (dummy for padding), [n, K].
         origin: pixel coordinates of the top-left corner of each tile, [n, 2].
-        basis: :func:`quadratic_basis`, [6, P].
+        basis: :func:`extended_basis`, [6 + 2 ts, P].
         tile_size: tile side.
         width: image width.
         height: image height.
 
     Returns:
-        The chunk's state; ``weights`` composite the colours.
+        The chunk's state; ``weights @ feats`` composites the colours (and, in the last column, alpha).
     """
-    rows = table[gid]
+    g = table[rows]
     centre = origin.to(table.dtype) + 0.5 * tile_size
-    geom = torch.cat([rows[..., :2] - centre[:, None, :], rows[..., 2:5]], dim=-1)
-    gauss = torch.matmul(_quadratic_coeffs(geom), basis)
-    gauss.neg_().exp_()
-    keep = _box_mask(geom, rows[..., 6:8], origin, tile_size, width, height)
-    keep &= gauss <= 1.0  # power >= 0
-    alpha = gauss * rows[..., 5, None]
-    alpha.clamp_max_(ALPHA_MAX).mul_(keep)
-    alpha.masked_fill_(alpha < ALPHA_MIN, 0.0)
-    one_minus = 1.0 - alpha
-    t_incl = torch.cumprod(one_minus, dim=1)
-    contrib = t_incl > T_MIN
-    t_before = t_incl.div_(one_minus)
-    weights = alpha * t_before
-    weights.mul_(contrib)
-    return ChunkState(geom, rows[..., _N_GEOM:], gauss, alpha, one_minus, t_before, contrib, weights)
+    geom = torch.cat([g[..., :2] - centre[:, None, :], g[..., 2:6]], dim=-1)
+    coeffs = _log_alpha_coeffs(geom, g[..., 6:8], origin, tile_size, width, height)
+    # below log(1/255) the pair is skipped anyway; the floor keeps exp off its slow underflow / denormal range
+    alpha = torch.matmul(basis.T, coeffs).clamp_min_(_LOG_ALPHA_FLOOR).exp_()
+    unclamped = None
+    if float(g[..., 5].max()) >= _NO_CLAMP_OPACITY:  # alpha <= opacity * (1 + rounding) cannot reach 0.99 otherwise
+        unclamped = (alpha < ALPHA_MAX).to(alpha.dtype)
+        alpha.clamp_max_(ALPHA_MAX)
+    F.threshold(alpha, _just_below(ALPHA_MIN, alpha.dtype), 0.0, inplace=True)  # skip alpha < 1/255
+    one_minus = torch.rsub(alpha, 1.0)
+    weights = torch.cumprod(one_minus, dim=-1)
+    F.threshold(weights, T_MIN, 0.0, inplace=True)  # 0 from the stopping Gaussian on
+    weights.div_(one_minus).mul_(alpha)  # alpha * transmittance in front
+    odds = alpha.div_(one_minus)
+    return ChunkState(geom, g[..., N_GEOM:], weights, odds, unclamped)
 
 
 def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: torch.Tensor) -> torch.Tensor:
     """Gradients of one chunk with respect to its slots' Gaussians.
 
+    With ``u_k = w_k (g . f_k)`` the cotangent of each pair's weight times the weight, the cotangent of the
+    log-alpha of pair k is ``u_k - odds_k * sum_{j > k} u_j`` (zero where clamped or skipped).
+
     Args:
-        state: the recomputed :func:`chunk_forward` state.
+        state: the :func:`chunk_forward` state.
         grad_out: cotangents of the composited ``[colours, alpha]`` per pixel, [n, P, D + 1].
-        basis: :func:`quadratic_basis`, [6, P].
+        basis: :func:`extended_basis`, [6 + 2 ts, P].
 
     Returns:
         Per-slot gradients ``[x, y, conic a, b, c, opacity, colours...]``, [n, K, 6 + D].
     """
-    weights, alpha = state.weights, state.alpha
-    gcx = torch.bmm(state.feats, grad_out.transpose(1, 2))  # d loss / d (w_k) at each pixel
-    u = gcx * weights
-    behind = u.sum(dim=1, keepdim=True) - u.cumsum_(dim=1)  # sum over j > k of gcx_j w_j
-    grad_alpha = gcx.mul_(state.t_before).sub_(behind.div_(state.one_minus))
-    grad_alpha.mul_(state.contrib & (alpha > 0) & (alpha < ALPHA_MAX))
-    grad_feats = torch.bmm(weights, grad_out)
-    grad_opacity = (grad_alpha * state.gauss).sum(dim=-1)
-    grad_power = grad_alpha.mul_(alpha).neg_()
-    mom = torch.matmul(grad_power, basis.T)  # d loss / d q
+    u = torch.bmm(grad_out, state.feats.transpose(1, 2)).mul_(state.weights)
+    behind = torch.cumsum(u, dim=-1)
+    torch.sub(behind[..., -1:], behind, out=behind)  # sum over j > k; exactly 0 after the last contributor
+    grad_log_alpha = u.sub_(behind.mul_(state.odds))
+    if state.unclamped is not None:
+        grad_log_alpha.mul_(state.unclamped)
+    mom = torch.matmul(basis[:6], grad_log_alpha).transpose(1, 2)  # d loss / d quadratic coeffs, [n, K, 6]
+    grad_feats = torch.bmm(state.weights.transpose(1, 2), grad_out)
     m0, m1, m2, m3, m4, m5 = mom.unbind(-1)
-    x, y, a, b, c = state.geom.unbind(-1)
+    x, y, a, b, c, o = state.geom.unbind(-1)
+    # log-alpha = log o - 0.5 a x^2 - 0.5 c y^2 - b x y + (a x + b y) px + (c y + b x) py - 0.5 a px^2 - b px py - ...
     grads = [
-        m0 * (a * x + b * y) - m1 * a - m2 * b,
-        m0 * (c * y + b * x) - m1 * b - m2 * c,
-        0.5 * m0 * x * x - m1 * x + 0.5 * m3,
-        m0 * x * y - m1 * y - m2 * x + m4,
-        0.5 * m0 * y * y - m2 * y + 0.5 * m5,
-        grad_opacity,
+        m1 * a + m2 * b - m0 * (a * x + b * y),
+        m1 * b + m2 * c - m0 * (c * y + b * x),
+        m1 * x - 0.5 * m0 * x * x - 0.5 * m3,
+        m1 * y + m2 * x - m0 * x * y - m4,
+        m2 * y - 0.5 * m0 * y * y - 0.5 * m5,
+        m0 / o.clamp_min(_TINY_OPACITY),
     ]
     return torch.cat([torch.stack(grads, dim=-1), grad_feats[..., :-1]], dim=-1)

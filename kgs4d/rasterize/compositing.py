@@ -1,7 +1,7 @@
 """Stage 5: front-to-back alpha compositing per tile, with a hand-written, chunk-recomputing backward.
 
 Tiles are grouped into chunks of similar intersection counts; each chunk is evaluated densely as
-``[tiles, K, pixels]`` (see :mod:`kgs4d.rasterize._tile_math`), so memory follows the Gaussian-tile pairs of one
+``[tiles, pixels, K]`` (see :mod:`kgs4d.rasterize._tile_math`), so memory follows the Gaussian-tile pairs of one
 chunk, never ``N x H x W``. The backward recomputes each chunk instead of keeping an autograd tape.
 
 Per pixel: ``alpha = min(0.99, opacity * exp(-power))`` with ``power = 0.5 (a dx^2 + c dy^2) + b dx dy`` and
@@ -18,12 +18,15 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
-from kgs4d.rasterize._tile_math import chunk_backward, chunk_forward, quadratic_basis
+from kgs4d.rasterize._tile_math import ChunkState, chunk_backward, chunk_forward, extended_basis
 
-__all__ = ["DEFAULT_CHUNK_PAIRS", "rasterize_to_pixels"]
+__all__ = ["DEFAULT_CHUNK_PAIRS", "DEFAULT_SAVED_PAIRS", "rasterize_to_pixels"]
 
 DEFAULT_CHUNK_PAIRS = 1 << 20
 """Gaussian-pixel pairs evaluated at once (padding included): bounds the working memory of compositing."""
+
+DEFAULT_SAVED_PAIRS = 1 << 26
+"""Gaussian-pixel pairs whose forward state (two floats each) is kept for the backward; the rest is recomputed."""
 
 
 def _build_table(
@@ -100,30 +103,31 @@ class _RasterizeToPixels(torch.autograd.Function):
         width: int,
         height: int,
         tile_size: int,
-        chunk_pairs: int,
+        budget: tuple[int, int],
         stats: dict[str, int],
     ) -> tuple[torch.Tensor, torch.Tensor]:
         n_images, th, tw = isect_offsets.shape
-        n_feats = colors.shape[-1] + 1
+        chunk_pairs, saved_pairs = budget
         table = _build_table(means2d, conics, colors, opacities, radii)
         starts = isect_offsets.reshape(-1).to(torch.int64)
-        ends = torch.cat([starts[1:], starts.new_tensor([flatten_ids.numel()])])
-        counts = ends - starts
+        counts = torch.cat([starts[1:], starts.new_tensor([flatten_ids.numel()])]) - starts
         pixels = tile_size * tile_size
         plan = _plan_chunks(counts, max(1, chunk_pairs // pixels))
-        basis = quadratic_basis(tile_size, table.device, table.dtype)
-        out = table.new_zeros(n_images * th * tw, pixels, n_feats)
-        evaluated, composited = 0, 0
+        basis = extended_basis(tile_size, table.device, table.dtype)
+        out = table.new_zeros(n_images * th * tw, pixels, colors.shape[-1] + 1)
+        keep = any(ctx.needs_input_grad[:4])
+        saved: list[ChunkState | None] = []
+        evaluated = composited = 0
         for tiles, k in plan:
             rows = _chunk_slots(tiles, k, starts, counts, flatten_ids, table.shape[0] - 1)
-            origin = _tile_origins(tiles, tw, th, tile_size)
-            state = chunk_forward(table, rows, origin, basis, tile_size, width, height)
-            out[tiles] = torch.bmm(state.weights.transpose(1, 2), state.feats)
+            state = chunk_forward(table, rows, _tile_origins(tiles, tw, th, tile_size), basis, tile_size, width, height)
+            out[tiles] = torch.bmm(state.weights, state.feats)
+            composited += int(torch.ceil(state.weights).sum())  # weights lie in [0, 1]: ceil counts the non-zero
             evaluated += rows.numel() * pixels
-            composited += int(torch.count_nonzero(state.weights))
+            saved.append(state if keep and evaluated <= saved_pairs else None)
         stats.update(pairs_evaluated=evaluated, pairs_composited=composited, n_chunks=len(plan))
         ctx.save_for_backward(means2d, conics, colors, opacities, radii, flatten_ids)
-        ctx.layout = (starts, counts, plan, basis, n_images, th, tw, tile_size, width, height)
+        ctx.layout = (starts, counts, plan, saved, basis, n_images, th, tw, tile_size, width, height)
         img = _tiles_to_image(out, n_images, th, tw, tile_size, height, width)
         return img[..., :-1].contiguous(), img[..., -1:].contiguous()
 
@@ -131,14 +135,15 @@ class _RasterizeToPixels(torch.autograd.Function):
     @once_differentiable
     def backward(ctx: Any, grad_colors: torch.Tensor, grad_alphas: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         means2d, conics, colors, opacities, radii, flatten_ids = ctx.saved_tensors
-        starts, counts, plan, basis, n_images, th, tw, tile_size, width, height = ctx.layout
+        starts, counts, plan, saved, basis, n_images, th, tw, tile_size, width, height = ctx.layout
         table = _build_table(means2d, conics, colors, opacities, radii)
         grad_tiles = _image_to_tiles(torch.cat([grad_colors, grad_alphas], dim=-1).to(table.dtype), th, tw, tile_size)
         acc = table.new_zeros(table.shape[0], table.shape[1] - 3)
-        for tiles, k in plan:
+        for (tiles, k), state in zip(plan, saved, strict=True):
             rows = _chunk_slots(tiles, k, starts, counts, flatten_ids, table.shape[0] - 1)
-            origin = _tile_origins(tiles, tw, th, tile_size)
-            state = chunk_forward(table, rows, origin, basis, tile_size, width, height)
+            if state is None:
+                origin = _tile_origins(tiles, tw, th, tile_size)
+                state = chunk_forward(table, rows, origin, basis, tile_size, width, height)
             slot_grads = chunk_backward(state, grad_tiles[tiles], basis)
             acc.index_add_(0, rows.reshape(-1), slot_grads.reshape(-1, slot_grads.shape[-1]))
         acc = acc[:-1].reshape(*opacities.shape, acc.shape[-1])
@@ -165,6 +170,7 @@ def rasterize_to_pixels(
     *,
     radii: torch.Tensor | None = None,
     chunk_pairs: int = DEFAULT_CHUNK_PAIRS,
+    saved_pairs: int = DEFAULT_SAVED_PAIRS,
     stats: dict[str, int] | None = None,
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Composite depth-sorted Gaussians into images (gsplat's ``rasterize_to_pixels``).
@@ -183,6 +189,8 @@ def rasterize_to_pixels(
         radii: integer half-widths of each Gaussian's pixel box, [I, N, 2]; ``None`` evaluates the whole of
             every intersected tile (gsplat's tile-dependent rule).
         chunk_pairs: working-memory budget in Gaussian-pixel pairs per chunk.
+        saved_pairs: pairs whose forward state is kept for the backward (8 or 16 bytes each); chunks beyond
+            it are recomputed in the backward.
         stats: a dict that receives ``pairs_evaluated``, ``pairs_composited`` and ``n_chunks``.
 
     Returns:
@@ -201,7 +209,7 @@ def rasterize_to_pixels(
         image_width,
         image_height,
         tile_size,
-        chunk_pairs,
+        (chunk_pairs, saved_pairs),
         {} if stats is None else stats,
     )
     if backgrounds is not None:

@@ -12,7 +12,7 @@ from typing import Any, Protocol, cast
 import torch
 
 from kgs4d.rasterize._validation import check_choices, check_inputs, check_sizes, check_unsupported
-from kgs4d.rasterize.compositing import DEFAULT_CHUNK_PAIRS, rasterize_to_pixels
+from kgs4d.rasterize.compositing import DEFAULT_CHUNK_PAIRS, DEFAULT_SAVED_PAIRS, rasterize_to_pixels
 from kgs4d.rasterize.covariance import quat_scale_to_covar_preci
 from kgs4d.rasterize.projection import fully_fused_projection
 from kgs4d.rasterize.spherical_harmonics import sh_colors
@@ -101,6 +101,7 @@ def rasterization(
     viewmats_rs: torch.Tensor | None = None,
     radius_mode: str = "3sigma",
     chunk_pairs: int = DEFAULT_CHUNK_PAIRS,
+    saved_pairs: int = DEFAULT_SAVED_PAIRS,
 ) -> tuple[torch.Tensor, torch.Tensor, dict[str, Any]]:
     """Render 3D Gaussians into C pinhole cameras with EWA splatting (gsplat's ``rasterization``).
 
@@ -140,6 +141,7 @@ def rasterization(
         viewmats_rs: gsplat option, only None.
         radius_mode: ``"3sigma"`` or ``"opacity"`` (box of ``min(3, sqrt(2 ln(255 opacity)))`` sigma).
         chunk_pairs: compositing working-memory budget in Gaussian-pixel pairs.
+        saved_pairs: pairs whose compositing state is kept for the backward instead of recomputed.
 
     Returns:
         ``(render_colors [..., C, H, W, D], render_alphas [..., C, H, W, 1], meta)``; ``meta`` has gsplat's keys
@@ -201,6 +203,7 @@ def rasterization(
         None if bg is None else bg.reshape(images, bg.shape[-1]),
         radii=rad,
         chunk_pairs=chunk_pairs,
+        saved_pairs=saved_pairs,
         stats=stats,
     )
     if render_mode in ("ED", "RGB+ED"):

@@ -40,6 +40,7 @@ def random_scene(
     backgrounds=False,
     scale_range=(0.03, 0.25),
     spread=1.0,
+    opacity_range=(0.05, 0.95),
 ):
     """A float64 scene on CPU: Gaussians in front of C cameras looking roughly along +z."""
     g = torch.Generator().manual_seed(seed)
@@ -53,7 +54,7 @@ def random_scene(
     quats = torch.randn(b, n, 4, generator=g, dtype=f64)
     lo, hi = scale_range
     scales = lo * (hi / lo) ** rand(b, n, 3)
-    opacities = 0.05 + 0.9 * rand(b, n)
+    opacities = opacity_range[0] + (opacity_range[1] - opacity_range[0]) * rand(b, n)
     lead = (b, c) if per_camera_colors else (b,)
     if sh_degree is None:
         colors = rand(*lead, n, d)
@@ -98,3 +99,12 @@ def cast(scene, dtype, device, requires_grad=False):
             v.requires_grad_(True)
         out[k] = v
     return out
+
+
+@pytest.fixture(autouse=True)
+def _one_thread():
+    # The test machine is shared; one intra-op thread avoids OpenMP barrier stalls. Restored after each test.
+    threads = torch.get_num_threads()
+    torch.set_num_threads(1)
+    yield
+    torch.set_num_threads(threads)

@@ -111,7 +111,7 @@ def project_one_camera(means, quats, scales, viewmat, K, width, height, eps2d, n
     return dict(mean2d=mean2d, conic=inv, depth=z, opac=opac, radii=radii, valid=valid, ceil_margin=ceil_margin)
 
 
-def composite_one_image(p, feats, width, height, background):
+def composite_one_image(p, feats, width, height, background, events):
     """Dense per-pixel compositing, looping over Gaussians in depth order."""
     ys, xs = torch.meshgrid(
         torch.arange(height, dtype=feats.dtype), torch.arange(width, dtype=feats.dtype), indexing="ij"
@@ -147,6 +147,8 @@ def composite_one_image(p, feats, width, height, background):
         tested = ~skip
         if tested.any():
             margin = min(margin, float(((nextT.detach()[tested] - 1e-4).abs() / 1e-4).min()))
+        events["stopped"] += int(stop.sum())
+        events["clamped"] += int((~skip & (raw.detach() > 0.99)).sum())
         done = done | stop
         use = ~skip & ~stop
         out = out + torch.where(use[:, None], (alpha * T)[:, None] * feats[g], torch.zeros_like(out))
@@ -176,7 +178,12 @@ def reference_rasterization(
     rasterize_mode="classic",
     radius_mode="3sigma",
 ):
-    """Same inputs as kgs4d.rasterize.rasterization; returns (colors, alphas, radii, means2d, margin)."""
+    """Same inputs as kgs4d.rasterize.rasterization.
+
+    Returns:
+        (colors, alphas, radii, means2d, margin, events): margin is the closest approach of any pair to a
+        discontinuity; events counts pixels where compositing stopped and pairs whose alpha was clamped.
+    """
     batch = means.shape[:-2]
     b = math.prod(batch)
     c, n = viewmats.shape[-3], means.shape[-2]
@@ -191,6 +198,7 @@ def reference_rasterization(
     vm_f, K_f = viewmats.reshape(b, c, 4, 4), Ks.reshape(b, c, 3, 3)
     bg_f = None if backgrounds is None else backgrounds.reshape(b, c, -1)
     imgs, alphas, radii_all, m2d_all, margin = [], [], [], [], 1.0
+    events = {"stopped": 0, "clamped": 0}
     for bi in range(b):
         for ci in range(c):
             p = project_one_camera(
@@ -224,7 +232,7 @@ def reference_rasterization(
                 )
             else:
                 feats = col
-            img, alpha, mg = composite_one_image(p, feats, width, height, bg)
+            img, alpha, mg = composite_one_image(p, feats, width, height, bg, events)
             if render_mode in ("ED", "RGB+ED"):
                 img = torch.cat([img[..., :-1], img[..., -1:] / alpha.clamp_min(1e-10)], -1)
             margin = min(margin, mg)
@@ -239,4 +247,5 @@ def reference_rasterization(
         torch.stack(radii_all).reshape(*shape, n, 2),
         torch.stack(m2d_all).reshape(*shape, n, 2),
         margin,
+        events,
     )

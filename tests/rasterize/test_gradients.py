@@ -88,3 +88,28 @@ def test_means2d_gradient_is_view_space_gradient():
     visible = (meta["radii"] > 0).all(-1)
     assert bool((grad[visible].abs().sum(-1) > 0).all())
     assert float(grad[~visible].abs().sum()) == 0.0
+
+
+def test_clamped_alpha_and_saturation_gradients():
+    # Opacities up to 1: alphas hit the 0.99 clamp and pixels saturate (the 1e-4 stop) in front of later Gaussians.
+    # Many events bring some pair within ~1e-5 of a threshold, so this runs in float64 (errors ~1e-13).
+    opts = dict(n=60, opacity_range=(0.9, 1.0), scale_range=(0.3, 0.6), backgrounds=True)
+    scene, ref = safe_scene(600, min_margin=1e-7, **opts)
+    assert ref[5]["stopped"] > 0 and ref[5]["clamped"] > 0
+    _compare(scene, ref, torch.float64, "cpu")
+    colors, alphas, _ = rasterization(**scene, width=W, height=H)
+    torch.testing.assert_close(colors, ref[0], rtol=1e-10, atol=1e-12)
+
+
+@pytest.mark.parametrize("options", [{"saved_pairs": 0}, {"saved_pairs": 3000, "chunk_pairs": 500}])
+def test_recomputed_backward_equals_saved(options):
+    scene = random_scene(9, n=40, opacity_range=(0.3, 1.0))
+    inputs = cast(scene, torch.float64, "cpu", True)
+    cot = torch.randn(1, H, W, 3, dtype=torch.float64, generator=torch.Generator().manual_seed(1))
+
+    def grads(**kw):
+        colors, alphas, _ = rasterization(**inputs, width=W, height=H, **kw)
+        return torch.autograd.grad((colors * cot).sum() + alphas.sum(), list(inputs.values()))
+
+    for a, b in zip(grads(), grads(**options), strict=True):
+        torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
