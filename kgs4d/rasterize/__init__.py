@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from kgs4d.rasterize.compositing import rasterize_to_pixels
 from kgs4d.rasterize.covariance import quat_scale_to_covar_preci
+from kgs4d.rasterize.pinhole import rasterize_pinhole
 from kgs4d.rasterize.projection import fully_fused_projection, persp_proj, world_to_cam
 from kgs4d.rasterize.rasterization import RasterizeFn, rasterization
 from kgs4d.rasterize.spherical_harmonics import sh_colors, spherical_harmonics
@@ -21,6 +22,7 @@ __all__ = [
     "persp_proj",
     "quat_scale_to_covar_preci",
     "rasterization",
+    "rasterize_pinhole",
     "rasterize_to_pixels",
     "sh_colors",
     "spherical_harmonics",
