@@ -40,6 +40,7 @@ from kgs4d.rasterize import (  # noqa: E402
 )
 
 SIZES = ["10k@256", "10k@800", "100k@256", "100k@800", "1M@256", "1M@800"]
+TILE = [16]  # tile size of this process (set from --tile-size)
 
 
 def make_scene(n: int, size: int, seed: int = 0) -> dict:
@@ -63,6 +64,7 @@ def make_scene(n: int, size: int, seed: int = 0) -> dict:
         Ks=torch.tensor([[[f, 0.0, size / 2], [0.0, f, size / 2], [0.0, 0.0, 1.0]]]),
         width=size,
         height=size,
+        tile_size=TILE[0],
     )
 
 
@@ -91,7 +93,7 @@ def _timed(fn: Callable[[], object], runs: int) -> dict:
 def _stage_times(scene: dict) -> dict:
     """Wall time of each forward stage, run one after another on detached inputs."""
     s = {k: (v.detach() if isinstance(v, torch.Tensor) else v) for k, v in scene.items()}
-    w, h = s["width"], s["height"]
+    w, h, ts = s["width"], s["height"], s["tile_size"]
     t = {}
     t0 = time.perf_counter()
     cov, _ = quat_scale_to_covar_preci(s["quats"], s["scales"])
@@ -100,8 +102,8 @@ def _stage_times(scene: dict) -> dict:
     radii, m2d, depths, conics, _ = fully_fused_projection(s["means"], cov, s["viewmats"], s["Ks"], w, h)
     t["projection"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    tw, th = math.ceil(w / 16), math.ceil(h / 16)
-    _, isect_ids, flatten_ids = isect_tiles(m2d, radii, depths, 16, tw, th)
+    tw, th = math.ceil(w / ts), math.ceil(h / ts)
+    _, isect_ids, flatten_ids = isect_tiles(m2d, radii, depths, ts, tw, th)
     offsets = isect_offset_encode(isect_ids, 1, tw, th)
     t["tiling"] = time.perf_counter() - t0
     t0 = time.perf_counter()
@@ -163,6 +165,7 @@ def machine() -> dict:
         "python": platform.python_version(),
         "torch": torch.__version__,
         "threads": torch.get_num_threads(),
+        "tile_size": TILE[0],
         "cpu_count": os.cpu_count(),
     }
 
@@ -171,9 +174,13 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", nargs="+", default=SIZES, help=f"subset of {SIZES} (N@pixels)")
     parser.add_argument("--runs", type=int, default=5)
+    parser.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch intra-op threads")
+    parser.add_argument("--tile-size", type=int, default=16)
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    torch.set_num_threads(args.threads)
     if args.one:
+        TILE[0] = args.tile_size
         print(json.dumps(run_config(args.one, args.runs)))
         return
     results = []
@@ -186,7 +193,8 @@ def main() -> None:
         else:
             results.append(json.loads(proc.stdout.strip().splitlines()[-1]))
         print(json.dumps(results[-1]), flush=True)
-    report = {"machine": machine(), "command": " ".join(sys.argv), "results": results}
+    TILE[0] = args.tile_size
+    report = {"machine": machine(), "command": " ".join(sys.argv), "load_average": os.getloadavg(), "results": results}
     out_dir = ROOT / "benchmarks" / "results"
     out_dir.mkdir(parents=True, exist_ok=True)
     path = out_dir / f"rasterize-{time.strftime('%Y%m%d-%H%M%S')}.json"

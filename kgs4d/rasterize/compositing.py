@@ -25,7 +25,7 @@ __all__ = ["DEFAULT_CHUNK_PAIRS", "DEFAULT_SAVED_PAIRS", "rasterize_to_pixels"]
 DEFAULT_CHUNK_PAIRS = 1 << 20
 """Gaussian-pixel pairs evaluated at once (padding included): bounds the working memory of compositing."""
 
-DEFAULT_SAVED_PAIRS = 1 << 26
+DEFAULT_SAVED_PAIRS = 1 << 27
 """Gaussian-pixel pairs whose forward state (two floats each) is kept for the backward; the rest is recomputed."""
 
 
