@@ -185,9 +185,8 @@ def main() -> None:
         return
     results = []
     for size in args.sizes:
-        proc = subprocess.run(
-            [sys.executable, __file__, "--one", size, "--runs", str(args.runs)], capture_output=True, text=True
-        )
+        cmd = [sys.executable, __file__, "--one", size, "--runs", str(args.runs), "--threads", str(args.threads)]
+        proc = subprocess.run([*cmd, "--tile-size", str(args.tile_size)], capture_output=True, text=True)
         if proc.returncode != 0:
             results.append({"config": size, "error": proc.stderr[-2000:]})
         else:
