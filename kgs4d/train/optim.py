@@ -8,6 +8,7 @@ import torch
 from torch import nn
 
 from kgs4d.features.base import DeformationField
+from kgs4d.features.hexplane import HexPlaneEncoder
 from kgs4d.train.config import LrSchedule, OptimConfig
 
 __all__ = ["field_param_groups", "make_field_optimizer", "make_splat_optimizers", "set_learning_rates"]
@@ -35,11 +36,11 @@ def _splat_schedule(optim: OptimConfig, name: str, scene_scale: float) -> LrSche
 
 
 def field_param_groups(field: DeformationField) -> dict[str, list[nn.Parameter]]:
-    """Split a field's parameters into ``grid`` (names holding ``grid`` or ``plane``) and ``deformation``."""
+    """Split a field's parameters into ``grid`` (those of its HexPlane encoders) and ``deformation`` (the rest)."""
+    grid_ids = {id(p) for m in field.modules() if isinstance(m, HexPlaneEncoder) for p in m.parameters()}
     groups: dict[str, list[nn.Parameter]] = {"deformation": [], "grid": []}
-    for name, p in field.named_parameters():
-        key = "grid" if ("grid" in name or "plane" in name) else "deformation"
-        groups[key].append(p)
+    for p in field.parameters():
+        groups["grid" if id(p) in grid_ids else "deformation"].append(p)
     return groups
 
 

@@ -89,7 +89,7 @@ class TinyField(DeformationField):
     def __init__(self, bounds=None, hidden: int = 16) -> None:
         super().__init__()
         self.net = nn.Sequential(nn.Linear(4, hidden), nn.ReLU(), nn.Linear(hidden, 3))
-        self.plane_grid = nn.Parameter(torch.zeros(4))  # exercises the 'grid' learning-rate group
+        self.plane_grid = nn.Parameter(torch.zeros(4))
         nn.init.zeros_(self.net[2].weight)
         nn.init.zeros_(self.net[2].bias)
 

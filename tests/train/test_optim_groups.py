@@ -1,0 +1,22 @@
+import pytest
+
+from kgs4d.features import make_field
+from kgs4d.features.hexplane import HexPlaneEncoder
+from kgs4d.train.config import LrSchedule, OptimConfig
+from kgs4d.train.optim import field_param_groups, make_field_optimizer
+
+
+@pytest.mark.parametrize("method", ["hexplane", "hybrid"])
+def test_hexplane_grids_get_the_grid_learning_rate(method):
+    field = make_field(method)
+    encoder_params = {id(p) for m in field.modules() if isinstance(m, HexPlaneEncoder) for p in m.parameters()}
+    groups = field_param_groups(field)
+    assert {id(p) for p in groups["grid"]} == encoder_params and encoder_params
+    assert not encoder_params & {id(p) for p in groups["deformation"]}
+    opt = make_field_optimizer(field, OptimConfig(field=LrSchedule(1e-3), grid=LrSchedule(1e-2)))
+    lrs = {g["name"]: g["lr"] for g in opt.param_groups}
+    assert lrs == {"deformation": pytest.approx(1e-3), "grid": pytest.approx(1e-2)}
+
+
+def test_mlp_field_has_no_grid_group():
+    assert field_param_groups(make_field("mlp"))["grid"] == []
