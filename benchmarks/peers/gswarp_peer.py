@@ -30,7 +30,6 @@ times CUDA block sizes).
 
 from __future__ import annotations
 
-import math
 from typing import Any
 
 import numpy as np
@@ -139,8 +138,8 @@ def prepare(scene: Scene) -> tuple[Any, Any]:
         params = {k: v.clone().requires_grad_(True) for k, v in base.items()}
         means2d = torch.zeros(n, 3, requires_grad=True)
         (_render(params, means2d) * cot).sum().backward()
-        grads = {k: v.grad for k, v in params.items()}
+        grads = {k: v.grad.numpy() for k, v in params.items() if v.grad is not None}
         grads["opacities"] = grads["opacities"][:, 0]
-        return {k: g.numpy() if g is not None else np.full(math.prod(base[k].shape), np.nan) for k, g in grads.items()}
+        return grads
 
     return forward, forward_backward

@@ -6,8 +6,8 @@ principal point ``(W / 2, H / 2)``, black background.
 
 The scene is chosen so that the conventions in which the peers differ from kgs4d do not change the image:
 
-- opacities lie in [0.05, 0.95], so ``opacity * exp(-power) < 0.99`` everywhere and the alpha clamp (0.99 in
-  kgs4d and gswarp, 0.999 in splax) never acts;
+- opacities lie in [0.05, 0.95] (``max_opacity``), so ``opacity * exp(-power) < 0.99`` everywhere and the alpha
+  clamp (0.99 in kgs4d and gswarp, 0.999 in splax) never acts;
 - every centre is at depth > 2, beyond all near planes (0.01 kgs4d and splax, 0.2 gswarp);
 - quaternions are unit (gswarp, like Inria's 3DGS, does not normalise them);
 - the principal point is the image centre (gswarp only supports a centred one);
@@ -85,7 +85,7 @@ def _look_at(eye: np.ndarray, target: np.ndarray) -> np.ndarray:
     return view
 
 
-def make_scene(n: int, size: int, seed: int = 0) -> Scene:
+def make_scene(n: int, size: int, seed: int = 0, max_opacity: float = 0.95) -> Scene:
     """The benchmark scene: N Gaussians in a cube of side 2 about the origin, seen from about 4 units away.
 
     The Gaussian size follows the point spacing ``2 / N^(1/3)``, so 10k and 1M Gaussians cover the image alike.
@@ -93,7 +93,10 @@ def make_scene(n: int, size: int, seed: int = 0) -> Scene:
     Args:
         n: number of Gaussians N.
         size: image side (W = H = size).
-        seed: numpy seed; the scene is a pure function of ``(n, size, seed)``.
+        seed: numpy seed; the scene is a pure function of ``(n, size, seed, max_opacity)``.
+        max_opacity: opacities are uniform in ``[0.05, max_opacity]``; at most 0.35 every pixel with alpha >= 1/255
+            lies within 3 sigma, so the peers' tile rules (3.33 sigma ellipse, 3 sigma circle) and kgs4d's (3 sigma
+            box) select the same pixels.
 
     Returns:
         The scene.
@@ -104,7 +107,9 @@ def make_scene(n: int, size: int, seed: int = 0) -> Scene:
     quats /= np.linalg.norm(quats, axis=-1, keepdims=True)
     spacing = 2.0 / n ** (1.0 / 3.0)
     scales = 0.5 * spacing * np.exp(rng.uniform(math.log(0.3), math.log(1.5), (n, 3)))
-    opacities = rng.uniform(0.05, 0.95, n)
+    if not 0.05 < max_opacity < 0.99:
+        raise ValueError(f"benchmarks/peers/scene.py: max_opacity {max_opacity} must lie in (0.05, 0.99)")
+    opacities = rng.uniform(0.05, max_opacity, n)
     colors = rng.uniform(0.0, 1.0, (n, 3))
     viewmat = _look_at(np.array([0.6, -0.4, -4.0]), np.zeros(3))
     focal = 0.5 * size / 0.45  # tan(half fov) = 0.45, about 48 degrees

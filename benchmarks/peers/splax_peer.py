@@ -88,9 +88,7 @@ def prepare(scene: Scene) -> tuple[Any, Any]:
         xys, depths, radii, conics, _, cum = splax.project(
             means, scales, quats, viewmat, opacities=opacities, img_shape=img_shape, f=f, c=c
         )
-        image, _ = splax.rasterize(
-            colors, opacities, background, xys, depths, radii, conics, cum, img_shape=img_shape
-        )
+        image, _ = splax.rasterize(colors, opacities, background, xys, depths, radii, conics, cum, img_shape=img_shape)
         return image
 
     def _loss(*params: Any) -> Any:
