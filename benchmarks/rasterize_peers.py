@@ -174,6 +174,32 @@ def _save_pngs(directory: Path, size: str, images: dict[str, Path]) -> None:
             Image.fromarray(img).save(directory / f"{peer}_{size.replace('@', '_')}.png")
 
 
+def _fmt(entry: dict[str, Any], phase: str) -> str:
+    """``median (min-max)`` seconds of one phase, or the error."""
+    if "error" in entry:
+        return "error"
+    if phase not in entry:
+        return "-"
+    t = entry[phase]
+    return f"{t['median_s']:.3g} ({t['min_s']:.3g}-{t['max_s']:.3g})"
+
+
+def table(report: dict[str, Any]) -> str:
+    """A markdown table of the report: times, ratios kgs4d / peer and image agreement with kgs4d."""
+    rows = ["| size | rasterizer | forward s | fwd+bwd s | kgs4d/peer fwd | kgs4d/peer fwd+bwd | PSNR dB | max abs |"]
+    rows.append("|---|---|---|---|---|---|---|---|")
+    for size, block in report["sizes"].items():
+        for peer, entry in block["results"].items():
+            comp = block["comparison"].get(peer, {})
+            ratio = comp.get("ratio_kgs4d_over_peer", {})
+            agree = comp.get("image_vs_kgs4d", {})
+            cells = [size, peer, _fmt(entry, "forward"), _fmt(entry, "forward_backward")]
+            cells += [f"{ratio[k]:.3g}" if k in ratio else "-" for k in ("forward", "forward_backward")]
+            cells += [f"{agree['psnr_db']:.1f}" if agree else "-", f"{agree['max_abs_diff']:.2g}" if agree else "-"]
+            rows.append("| " + " | ".join(cells) + " |")
+    return "\n".join(rows)
+
+
 def _parse(argv: list[str] | None) -> argparse.Namespace:
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
     parser.add_argument("--sizes", default="10k@256,10k@800,100k@256,100k@800", help="comma-separated N@side")
@@ -227,6 +253,7 @@ def main(argv: list[str] | None = None) -> None:
     report["machine"]["loadavg_end"] = os.getloadavg()
     text = json.dumps(report, indent=2)
     print(text)
+    print(table(report), file=sys.stderr)
     args.out.parent.mkdir(parents=True, exist_ok=True)
     args.out.write_text(text + "\n")
 
