@@ -132,11 +132,11 @@ def _compare(size: str, results: dict[str, dict[str, Any]], tmps: dict[str, Path
     for peer in results:
         if peer == "kgs4d" or not ok(peer) or not ok("kgs4d"):
             continue
-        entry: dict[str, Any] = {"ratio_kgs4d_over_peer": {}}
+        entry: dict[str, Any] = {"ratio_kgs4d_over_peer": {}, "ratio_kgs4d_over_peer_of_minima": {}}
         for phase in ("forward", "forward_backward"):
             if phase in results[peer] and phase in results["kgs4d"]:
-                ratio = results["kgs4d"][phase]["median_s"] / results[peer][phase]["median_s"]
-                entry["ratio_kgs4d_over_peer"][phase] = ratio
+                for key, stat in (("ratio_kgs4d_over_peer", "median_s"), ("ratio_kgs4d_over_peer_of_minima", "min_s")):
+                    entry[key][phase] = results["kgs4d"][phase][stat] / results[peer][phase][stat]
         entry["image_vs_kgs4d"] = agreement(images[peer], images["kgs4d"])
         if peer in grads and "kgs4d" in grads:
             entry["grads_vs_kgs4d"] = _grad_agreement(grads[peer], grads["kgs4d"], quats)
