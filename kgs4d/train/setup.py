@@ -1,0 +1,128 @@
+"""Building a run's pieces from a scene and a config: initial Gaussians, the field, the scene scale."""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable, Mapping
+from typing import Any
+
+import torch
+
+from kgs4d.data import PointCloud, Scene
+from kgs4d.features.base import DeformationField
+
+__all__ = ["FieldFactory", "InitFn", "default_field_factory", "default_init_fn", "initial_points", "scene_scale"]
+
+FieldFactory = Callable[[str, tuple[torch.Tensor, torch.Tensor], Mapping[str, Any]], DeformationField | None]
+"""``(method, bounds, overrides) -> field`` (``None`` for static Gaussians)."""
+
+InitFn = Callable[[PointCloud, int, float], dict[str, torch.Tensor]]
+"""``(points, sh_degree, opacity) -> raw splats`` (the layout of :mod:`kgs4d.gaussians`)."""
+
+
+def default_field_factory(
+    method: str, bounds: tuple[torch.Tensor, torch.Tensor], overrides: Mapping[str, Any]
+) -> DeformationField | None:
+    """Build a field of the registry, :func:`kgs4d.features.make_field`, with a clear error for unknown names."""
+    from kgs4d import features
+
+    make_field = getattr(features, "make_field", None)
+    if make_field is None:
+        raise RuntimeError("kgs4d.features.make_field is not available in this install")
+    names = getattr(features, "FIELDS", None)
+    if names is not None and method not in names:
+        raise ValueError(f"unknown method {method!r}; known methods: {sorted(names)}")
+    try:
+        return make_field(method, bounds=bounds, **_nested_overrides(features, method, overrides))
+    except KeyError as err:
+        raise ValueError(f"unknown method {method!r} ({err})") from err
+    except TypeError as err:
+        raise ValueError(f"invalid field options for method {method!r}: {err}") from err
+
+
+def _nested_overrides(features: Any, method: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
+    """Turn mapping values into the nested config dataclasses they replace (configs stay plain data on disk).
+
+    A mapping names a sub-config (e.g. ``hexplane``); methods without that sub-config (``static``, ``mlp``) do not
+    take it, so presets can size the grids of every grid-based method at once.
+    """
+    out = dict(overrides)
+    nested = {k: v for k, v in out.items() if isinstance(v, Mapping)}
+    if not nested:
+        return out
+    default = features.field_config(method)
+    for key, value in nested.items():
+        current = getattr(default, key, None)
+        if current is None:
+            del out[key]
+            continue
+        if not dataclasses.is_dataclass(current) or isinstance(current, type):
+            raise ValueError(f"field option {key!r} of method {method!r} does not take a mapping")
+        out[key] = dataclasses.replace(current, **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
+    return out
+
+
+def default_init_fn(points: PointCloud, sh_degree: int, opacity: float) -> dict[str, torch.Tensor]:
+    """Initialise Gaussians from points with :func:`kgs4d.data.init_gaussians`."""
+    from kgs4d import data
+
+    init = getattr(data, "init_gaussians", None)
+    if init is None:
+        raise RuntimeError("kgs4d.data.init_gaussians is not available in this install")
+    return init(points, sh_degree=sh_degree, opacity=opacity)
+
+
+def initial_points(
+    scene: Scene, n_random: int, budget: int, generator: torch.Generator, mode: str = "auto"
+) -> PointCloud:
+    """The initial point cloud, subsampled to ``budget`` (if > 0).
+
+    ``mode="auto"``: the scene's point cloud, else ``n_random`` uniform points in the bounds (4D-GS's D-NeRF
+    protocol). ``mode="random"``: always random points. ``mode="carve"``: the scene's point cloud, else
+    ``n_random`` random points on the training masks' foreground (:func:`kgs4d.train.carve.carve_points`),
+    falling back to random points for frames without alpha.
+
+    Args:
+        scene: the scene.
+        n_random: points to draw when the scene has none.
+        budget: largest number of points (0 for no limit).
+        generator: random generator.
+        mode: ``"auto"``, ``"random"`` or ``"carve"``.
+
+    Returns:
+        The initial points.
+    """
+    carved = None
+    has_points = scene.points is not None and scene.points.points.shape[0] > 0
+    if mode == "carve" and not has_points:
+        from kgs4d.train.carve import carve_points
+
+        carved = carve_points(scene.train, scene.bounds, n_random, generator)
+    if carved is not None:
+        pts, cols = carved.points, carved.colors
+    elif has_points and mode != "random" and scene.points is not None:
+        pts, cols = scene.points.points.float(), scene.points.colors.float()
+    else:
+        from kgs4d.data import random_points
+
+        cloud = random_points((scene.bounds[0].float().cpu(), scene.bounds[1].float().cpu()), n_random, generator)
+        pts, cols = cloud.points, cloud.colors
+    if budget > 0 and pts.shape[0] > budget:
+        keep = torch.randperm(pts.shape[0], generator=generator)[:budget].sort().values
+        pts, cols = pts[keep], cols[keep]
+    return PointCloud(points=pts, colors=cols)
+
+
+def scene_scale(scene: Scene) -> float:
+    """3D-GS's scene extent: 1.1 times the largest distance of a training camera from their centroid.
+
+    Scenes seen from (nearly) one place, such as monocular videos, fall back to half the diagonal of the bounds.
+    """
+    vms = torch.stack([f.viewmat.double() for f in scene.train])
+    centers = -(vms[:, :3, :3].transpose(-1, -2) @ vms[:, :3, 3:]).squeeze(-1)
+    radius = float((centers - centers.mean(0)).norm(dim=-1).max()) * 1.1
+    if radius < 1e-6:
+        lo, hi = scene.bounds
+        radius = float((hi.double() - lo.double()).norm()) / 2.0
+    return radius if math.isfinite(radius) and radius > 0 else 1.0
