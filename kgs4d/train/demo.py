@@ -47,7 +47,7 @@ class DemoConfig:
     resolution: int = 48
     n_train: int = 40
     n_test: int = 6
-    iterations: int = 200
+    iterations: int = 1500
     init_points: int = 500
     max_gaussians: int = 2000
     chart_points: int = 4

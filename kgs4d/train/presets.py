@@ -41,7 +41,7 @@ def _fast_optim() -> OptimConfig:
         opacities=LrSchedule(5e-2),
         sh0=LrSchedule(1e-2),
         shN=LrSchedule(5e-4),
-        field=LrSchedule(6e-3, 6e-4),
+        field=LrSchedule(2e-3, 2e-4),
         grid=LrSchedule(1e-2, 1e-3),
     )
 
