@@ -1,3 +1,5 @@
+"""Shared fixtures: a tiny generated scene, a tiny training config, and the fake rasterizer and field."""
+
 from __future__ import annotations
 
 import dataclasses
