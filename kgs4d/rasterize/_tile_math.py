@@ -46,8 +46,15 @@ def _just_below(value: float, dtype: torch.dtype) -> float:
     return float(torch.nextafter(v, torch.zeros_like(v)))
 
 
-def extended_basis(tile_size: int, device: torch.device, dtype: torch.dtype) -> torch.Tensor:
-    """``[1, px, py, px^2, px py, py^2, onehot(col), onehot(row)]`` per tile-centred pixel, [6 + 2 ts, P]."""
+class TileBasis(NamedTuple):
+    """Per-pixel basis of the log-alpha matmul and the table of box penalties, built once per call."""
+
+    basis: torch.Tensor  # [6 + 2 ts, P]: 1, px, py, px^2, px py, py^2, onehot(col), onehot(row)
+    box: torch.Tensor  # [(ts + 1)^2, ts]: row lo * (ts + 1) + hi is -BIG outside columns [lo, hi), else 0
+
+
+def tile_basis(tile_size: int, device: torch.device, dtype: torch.dtype) -> TileBasis:
+    """The :class:`TileBasis` of a tile side, pixel offsets centred on the tile."""
     offs = torch.arange(tile_size, device=device, dtype=dtype) + 0.5 - 0.5 * tile_size
     py, px = torch.meshgrid(offs, offs, indexing="ij")
     px, py = px.reshape(-1), py.reshape(-1)
@@ -55,46 +62,57 @@ def extended_basis(tile_size: int, device: torch.device, dtype: torch.dtype) -> 
     onehot_col = eye.repeat(1, tile_size)  # [ts, P]: pixel p has column p % ts
     onehot_row = eye.repeat_interleave(tile_size, dim=1)  # [ts, P]: pixel p has row p // ts
     quad = torch.stack([torch.ones_like(px), px, py, px * px, px * py, py * py])
-    return torch.cat([quad, onehot_col, onehot_row], dim=0)
+    cols = torch.arange(tile_size, device=device)
+    bounds = torch.arange(tile_size + 1, device=device)
+    inside = (cols >= bounds[:, None, None]) & (cols < bounds[None, :, None])  # [lo, hi, ts]
+    box = (~inside).to(dtype).mul_(-_BIG).reshape(-1, tile_size)
+    return TileBasis(torch.cat([quad, onehot_col, onehot_row], dim=0), box)
 
 
 def _box_penalty(
-    centred: torch.Tensor, radii: torch.Tensor, origin: torch.Tensor, tile_size: int, limit: int
+    centred: torch.Tensor, radii: torch.Tensor, origin: torch.Tensor, basis: TileBasis, limit: int
 ) -> torch.Tensor:
-    """``-BIG`` for pixel columns (rows) outside each Gaussian's box or the image, else 0, [n, ts, K]."""
-    cols = torch.arange(tile_size, device=centred.device)
-    offs = cols.to(centred.dtype) + 0.5 - 0.5 * tile_size
-    inside = (centred[:, None, :] - offs[:, None]).abs() < radii[:, None, :]
-    inside &= (origin[:, None] + cols < limit)[:, :, None]
-    return (~inside).to(centred.dtype) * -_BIG
+    """``-BIG`` for pixel columns (rows) outside each Gaussian's box or the image, else 0, [n, K, ts].
+
+    Column ``i`` (offset ``i + 0.5 - ts / 2`` from the tile centre) is inside when ``|centred - offset| < radius``,
+    i.e. ``lo <= i < hi``; the bounds pick a row of the precomputed ``basis.box``.
+    """
+    tile_size = basis.box.shape[1]
+    edge = 0.5 * tile_size - 0.5
+    lo = torch.floor(centred - radii + edge).add_(1.0).clamp_(0, tile_size)
+    last = (limit - origin).clamp_max(tile_size).to(centred.dtype)[:, None]
+    hi = torch.ceil(centred + radii + edge).clamp_min_(0).minimum(last)
+    index = lo.to(torch.int64).mul_(tile_size + 1).add_(hi.to(torch.int64))
+    return basis.box.index_select(0, index.reshape(-1)).view(*index.shape, tile_size)
 
 
 def _log_alpha_coeffs(
-    geom: torch.Tensor, radii: torch.Tensor, origin: torch.Tensor, tile_size: int, width: int, height: int
+    geom: torch.Tensor, radii: torch.Tensor, origin: torch.Tensor, basis: TileBasis, width: int, height: int
 ) -> torch.Tensor:
-    """Coefficients of ``log(opacity) - power - penalties`` in :func:`extended_basis`, [n, 6 + 2 ts, K]."""
+    """Coefficients of ``log(opacity) - power - penalties`` in ``basis.basis``, [n, K, 6 + 2 ts]."""
     x, y, a, b, c, o = geom.unbind(-1)
+    bx, by = b * x, b * y
     quad = torch.stack(
         [
-            torch.log(o.clamp_min(_TINY_OPACITY)) - (0.5 * a * x * x + 0.5 * c * y * y + b * x * y),
-            a * x + b * y,
-            c * y + b * x,
+            torch.log(o.clamp_min(_TINY_OPACITY)) - (0.5 * a * x * x + 0.5 * c * y * y + bx * y),
+            a * x + by,
+            c * y + bx,
             -0.5 * a,
             -b,
             -0.5 * c,
         ],
-        dim=1,
+        dim=-1,
     )
-    pen_x = _box_penalty(x, radii[..., 0], origin[:, 0], tile_size, width)
-    pen_y = _box_penalty(y, radii[..., 1], origin[:, 1], tile_size, height)
-    return torch.cat([quad, pen_x, pen_y], dim=1)
+    pen_x = _box_penalty(x, radii[..., 0], origin[:, 0], basis, width)
+    pen_y = _box_penalty(y, radii[..., 1], origin[:, 1], basis, height)
+    return torch.cat([quad, pen_x, pen_y], dim=-1)
 
 
 def chunk_forward(
     table: torch.Tensor,
     rows: torch.Tensor,
     origin: torch.Tensor,
-    basis: torch.Tensor,
+    basis: TileBasis,
     tile_size: int,
     width: int,
     height: int,
@@ -105,7 +123,7 @@ def chunk_forward(
         table: per-Gaussian rows (see ``N_GEOM``), [I * N + 1, 9 + D]; the last row is an empty dummy.
         rows: table row of each slot (dummy for padding), [n, K].
         origin: pixel coordinates of the top-left corner of each tile, [n, 2].
-        basis: :func:`extended_basis`, [6 + 2 ts, P].
+        basis: :func:`tile_basis` of ``tile_size``.
         tile_size: tile side.
         width: image width.
         height: image height.
@@ -113,26 +131,27 @@ def chunk_forward(
     Returns:
         The chunk's state; ``weights @ feats`` composites the colours (and, in the last column, alpha).
     """
-    g = table[rows]
+    g = table.index_select(0, rows.reshape(-1)).view(*rows.shape, table.shape[1])
     centre = origin.to(table.dtype) + 0.5 * tile_size
     geom = torch.cat([g[..., :2] - centre[:, None, :], g[..., 2:6]], dim=-1)
-    coeffs = _log_alpha_coeffs(geom, g[..., 6:8], origin, tile_size, width, height)
+    coeffs = _log_alpha_coeffs(geom, g[..., 6:8], origin, basis, width, height)
+    log_alpha = torch.matmul(basis.basis.T, coeffs.mT)
     # below log(1/255) the pair is skipped anyway; the floor keeps exp off its slow underflow / denormal range
-    alpha = torch.matmul(basis.T, coeffs).clamp_min_(_LOG_ALPHA_FLOOR).exp_()
+    alpha = log_alpha.clamp_min_(_LOG_ALPHA_FLOOR).exp_()
     unclamped = None
     if float(g[..., 5].max()) >= _NO_CLAMP_OPACITY:  # alpha <= opacity * (1 + rounding) cannot reach 0.99 otherwise
         unclamped = (alpha < ALPHA_MAX).to(alpha.dtype)
         alpha.clamp_max_(ALPHA_MAX)
     F.threshold(alpha, _just_below(ALPHA_MIN, alpha.dtype), 0.0, inplace=True)  # skip alpha < 1/255
     one_minus = torch.rsub(alpha, 1.0)
-    weights = torch.cumprod(one_minus, dim=-1)
+    weights = torch.cumprod(one_minus, dim=-1)  # transmittance behind each pair
     F.threshold(weights, T_MIN, 0.0, inplace=True)  # 0 from the stopping Gaussian on
-    weights.div_(one_minus).mul_(alpha)  # alpha * transmittance in front
     odds = alpha.div_(one_minus)
+    weights.mul_(odds)  # alpha T_front == T_behind alpha / (1 - alpha)
     return ChunkState(geom, g[..., N_GEOM:], weights, odds, unclamped)
 
 
-def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: torch.Tensor) -> torch.Tensor:
+def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: TileBasis) -> torch.Tensor:
     """Gradients of one chunk with respect to its slots' Gaussians.
 
     With ``u_k = w_k (g . f_k)`` the cotangent of each pair's weight times the weight, the cotangent of the
@@ -141,7 +160,7 @@ def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: torch.Tenso
     Args:
         state: the :func:`chunk_forward` state.
         grad_out: cotangents of the composited ``[colours, alpha]`` per pixel, [n, P, D + 1].
-        basis: :func:`extended_basis`, [6 + 2 ts, P].
+        basis: :func:`tile_basis` of the chunk's tile side.
 
     Returns:
         Per-slot gradients ``[x, y, conic a, b, c, opacity, colours...]``, [n, K, 6 + D].
@@ -152,7 +171,7 @@ def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: torch.Tenso
     grad_log_alpha = u.sub_(behind.mul_(state.odds))
     if state.unclamped is not None:
         grad_log_alpha.mul_(state.unclamped)
-    mom = torch.matmul(basis[:6], grad_log_alpha).transpose(1, 2)  # d loss / d quadratic coeffs, [n, K, 6]
+    mom = torch.matmul(basis.basis[:6], grad_log_alpha).transpose(1, 2)  # d loss / d quadratic coeffs, [n, K, 6]
     grad_feats = torch.bmm(state.weights.transpose(1, 2), grad_out)
     m0, m1, m2, m3, m4, m5 = mom.unbind(-1)
     x, y, a, b, c, o = state.geom.unbind(-1)

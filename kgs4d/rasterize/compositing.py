@@ -18,7 +18,7 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
-from kgs4d.rasterize._tile_math import ChunkState, chunk_backward, chunk_forward, extended_basis
+from kgs4d.rasterize._tile_math import ChunkState, chunk_backward, chunk_forward, tile_basis
 
 __all__ = ["DEFAULT_CHUNK_PAIRS", "DEFAULT_SAVED_PAIRS", "rasterize_to_pixels"]
 
@@ -113,7 +113,7 @@ class _RasterizeToPixels(torch.autograd.Function):
         counts = torch.cat([starts[1:], starts.new_tensor([flatten_ids.numel()])]) - starts
         pixels = tile_size * tile_size
         plan = _plan_chunks(counts, max(1, chunk_pairs // pixels))
-        basis = extended_basis(tile_size, table.device, table.dtype)
+        basis = tile_basis(tile_size, table.device, table.dtype)
         out = table.new_zeros(n_images * th * tw, pixels, colors.shape[-1] + 1)
         keep = any(ctx.needs_input_grad[:4])
         saved: list[ChunkState | None] = []
