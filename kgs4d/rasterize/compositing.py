@@ -18,6 +18,7 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
+from kgs4d.rasterize._culling import cull_intersections
 from kgs4d.rasterize._tile_math import ChunkState, chunk_backward, chunk_forward, tile_basis
 
 __all__ = ["DEFAULT_CHUNK_PAIRS", "DEFAULT_SAVED_PAIRS", "rasterize_to_pixels"]
@@ -111,6 +112,10 @@ class _RasterizeToPixels(torch.autograd.Function):
         table = _build_table(means2d, conics, colors, opacities, radii)
         starts = isect_offsets.reshape(-1).to(torch.int64)
         counts = torch.cat([starts[1:], starts.new_tensor([flatten_ids.numel()])]) - starts
+        origins = _tile_origins(torch.arange(starts.numel(), device=starts.device), tw, th, tile_size)
+        starts, counts, flatten_ids = cull_intersections(
+            table, starts, counts, flatten_ids, origins, tile_size, width, height
+        )
         pixels = tile_size * tile_size
         plan = _plan_chunks(counts, max(1, chunk_pairs // pixels))
         basis = tile_basis(tile_size, table.device, table.dtype)
