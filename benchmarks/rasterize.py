@@ -40,7 +40,7 @@ from kgs4d.rasterize import (  # noqa: E402
 )
 
 SIZES = ["10k@256", "10k@800", "100k@256", "100k@800", "1M@256", "1M@800"]
-TILE = [16]  # tile size of this process (set from --tile-size)
+TILE = [8]  # tile size of this process (set from --tile-size)
 
 
 def make_scene(n: int, size: int, seed: int = 0) -> dict:
@@ -108,7 +108,7 @@ def _stage_times(scene: dict) -> dict:
     t["tiling"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     rasterize_to_pixels(
-        m2d, conics, s["colors"][None], s["opacities"][None], w, h, 16, offsets, flatten_ids, radii=radii
+        m2d, conics, s["colors"][None], s["opacities"][None], w, h, ts, offsets, flatten_ids, radii=radii
     )
     t["compositing"] = time.perf_counter() - t0
     return t
@@ -175,7 +175,7 @@ def main() -> None:
     parser.add_argument("--sizes", nargs="+", default=SIZES, help=f"subset of {SIZES} (N@pixels)")
     parser.add_argument("--runs", type=int, default=5)
     parser.add_argument("--threads", type=int, default=torch.get_num_threads(), help="torch intra-op threads")
-    parser.add_argument("--tile-size", type=int, default=16)
+    parser.add_argument("--tile-size", type=int, default=8)
     parser.add_argument("--one", help=argparse.SUPPRESS)
     args = parser.parse_args()
     torch.set_num_threads(args.threads)

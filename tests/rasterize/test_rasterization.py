@@ -75,7 +75,7 @@ def test_tiling_and_chunking_do_not_change_the_image(device):
     scene = cast(random_scene(7, n=60, width=37, height=29), torch.float64, device)
     base, base_alpha, meta = rasterization(**scene, width=37, height=29)
     assert meta["n_chunks"] >= 1
-    for options in ({"tile_size": 8}, {"tile_size": 5}, {"chunk_pairs": 300}):
+    for options in ({"tile_size": 16}, {"tile_size": 5}, {"chunk_pairs": 300}):
         colors, alphas, meta = rasterization(**scene, width=37, height=29, **options)
         torch.testing.assert_close(colors, base, rtol=1e-12, atol=1e-12)
         torch.testing.assert_close(alphas, base_alpha, rtol=1e-12, atol=1e-12)
