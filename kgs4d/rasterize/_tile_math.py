@@ -163,7 +163,7 @@ def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: TileBasis) 
         basis: :func:`tile_basis` of the chunk's tile side.
 
     Returns:
-        Per-slot gradients ``[x, y, conic a, b, c, opacity, colours...]``, [n, K, 6 + D].
+        Per-slot gradients ``[x, y, conic a, b, c, opacity, colours...]``, [6 + D, n, K].
     """
     u = torch.bmm(grad_out, state.feats.transpose(1, 2)).mul_(state.weights)
     behind = torch.cumsum(u, dim=-1)
@@ -171,9 +171,9 @@ def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: TileBasis) 
     grad_log_alpha = u.sub_(behind.mul_(state.odds))
     if state.unclamped is not None:
         grad_log_alpha.mul_(state.unclamped)
-    mom = torch.matmul(basis.basis[:6], grad_log_alpha).transpose(1, 2)  # d loss / d quadratic coeffs, [n, K, 6]
+    mom = torch.matmul(basis.basis[:6], grad_log_alpha)  # d loss / d quadratic coeffs, [n, 6, K]
     grad_feats = torch.bmm(state.weights.transpose(1, 2), grad_out)
-    m0, m1, m2, m3, m4, m5 = mom.unbind(-1)
+    m0, m1, m2, m3, m4, m5 = mom.unbind(1)
     x, y, a, b, c, o = state.geom.unbind(-1)
     # log-alpha = log o - 0.5 a x^2 - 0.5 c y^2 - b x y + (a x + b y) px + (c y + b x) py - 0.5 a px^2 - b px py - ...
     grads = [
@@ -184,4 +184,4 @@ def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: TileBasis) 
         m2 * y - 0.5 * m0 * y * y - 0.5 * m5,
         m0 / o.clamp_min(_TINY_OPACITY),
     ]
-    return torch.cat([torch.stack(grads, dim=-1), grad_feats[..., :-1]], dim=-1)
+    return torch.cat([torch.stack(grads), grad_feats[..., :-1].permute(2, 0, 1)])

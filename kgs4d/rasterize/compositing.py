@@ -143,15 +143,15 @@ class _RasterizeToPixels(torch.autograd.Function):
         starts, counts, plan, saved, basis, n_images, th, tw, tile_size, width, height = ctx.layout
         table = _build_table(means2d, conics, colors, opacities, radii)
         grad_tiles = _image_to_tiles(torch.cat([grad_colors, grad_alphas], dim=-1).to(table.dtype), th, tw, tile_size)
-        acc = table.new_zeros(table.shape[0], table.shape[1] - 3)
+        acc = table.new_zeros(table.shape[1] - 3, table.shape[0])  # one row per gradient: index_add_ is faster
         for (tiles, k), state in zip(plan, saved, strict=True):
             rows = _chunk_slots(tiles, k, starts, counts, flatten_ids, table.shape[0] - 1)
             if state is None:
                 origin = _tile_origins(tiles, tw, th, tile_size)
                 state = chunk_forward(table, rows, origin, basis, tile_size, width, height)
             slot_grads = chunk_backward(state, grad_tiles[tiles], basis)
-            acc.index_add_(0, rows.reshape(-1), slot_grads.reshape(-1, slot_grads.shape[-1]))
-        acc = acc[:-1].reshape(*opacities.shape, acc.shape[-1])
+            acc.index_add_(1, rows.reshape(-1), slot_grads.reshape(slot_grads.shape[0], -1))
+        acc = acc[:, :-1].T.reshape(*opacities.shape, acc.shape[0])
         return (
             acc[..., 0:2].contiguous(),
             acc[..., 2:5].contiguous(),
