@@ -30,6 +30,9 @@ DEFAULT_SAVED_PAIRS = 1 << 27
 """Gaussian-pixel pairs whose forward state (two floats each) is kept for the backward; the rest is recomputed."""
 
 
+_SMALL_CHUNK_SLOTS = 2048  # padded slots: 2048 x 64 pixels at tile 8
+
+
 def _build_table(
     means2d: torch.Tensor, conics: torch.Tensor, colors: torch.Tensor, opacities: torch.Tensor, radii: torch.Tensor
 ) -> torch.Tensor:
@@ -43,7 +46,8 @@ def _build_table(
 def _plan_chunks(counts: torch.Tensor, budget_slots: int) -> list[tuple[torch.Tensor, int]]:
     """Group non-empty tiles (by decreasing count) into chunks of at most ``budget_slots`` padded slots.
 
-    A chunk never mixes tiles whose counts differ by more than a quarter of its largest, so padding stays small.
+    A chunk never mixes tiles whose counts differ by more than a quarter of its largest, so padding stays small,
+    unless it stays under ``_SMALL_CHUNK_SLOTS``: there the fixed cost of a chunk's torch ops outweighs padding.
     """
     order = torch.argsort(counts, descending=True, stable=True)
     sorted_counts = counts[order].cpu().numpy()
@@ -53,7 +57,8 @@ def _plan_chunks(counts: torch.Tensor, budget_slots: int) -> list[tuple[torch.Te
     while start < n_nonempty:
         k = int(sorted_counts[start])
         same_scale = int(np.searchsorted(neg, -int(np.ceil(0.75 * k)), side="right"))
-        stop = min(start + max(1, budget_slots // k), max(same_scale, start + 1), n_nonempty)
+        small = _SMALL_CHUNK_SLOTS // k
+        stop = min(start + max(1, budget_slots // k), max(same_scale, start + small, start + 1), n_nonempty)
         chunks.append((order[start:stop], k))
         start = stop
     return chunks
