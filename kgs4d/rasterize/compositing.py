@@ -18,7 +18,8 @@ import numpy as np
 import torch
 from torch.autograd.function import once_differentiable
 
-from kgs4d.rasterize._tile_math import ChunkState, chunk_backward, chunk_forward, extended_basis
+from kgs4d.rasterize._culling import cull_intersections
+from kgs4d.rasterize._tile_math import ChunkState, chunk_backward, chunk_forward, tile_basis
 
 __all__ = ["DEFAULT_CHUNK_PAIRS", "DEFAULT_SAVED_PAIRS", "rasterize_to_pixels"]
 
@@ -27,6 +28,9 @@ DEFAULT_CHUNK_PAIRS = 1 << 20
 
 DEFAULT_SAVED_PAIRS = 1 << 27
 """Gaussian-pixel pairs whose forward state (two floats each) is kept for the backward; the rest is recomputed."""
+
+
+_SMALL_CHUNK_SLOTS = 2048  # padded slots: 2048 x 64 pixels at tile 8
 
 
 def _build_table(
@@ -42,7 +46,8 @@ def _build_table(
 def _plan_chunks(counts: torch.Tensor, budget_slots: int) -> list[tuple[torch.Tensor, int]]:
     """Group non-empty tiles (by decreasing count) into chunks of at most ``budget_slots`` padded slots.
 
-    A chunk never mixes tiles whose counts differ by more than a quarter of its largest, so padding stays small.
+    A chunk never mixes tiles whose counts differ by more than a quarter of its largest, so padding stays small,
+    unless it stays under ``_SMALL_CHUNK_SLOTS``: there the fixed cost of a chunk's torch ops outweighs padding.
     """
     order = torch.argsort(counts, descending=True, stable=True)
     sorted_counts = counts[order].cpu().numpy()
@@ -52,7 +57,8 @@ def _plan_chunks(counts: torch.Tensor, budget_slots: int) -> list[tuple[torch.Te
     while start < n_nonempty:
         k = int(sorted_counts[start])
         same_scale = int(np.searchsorted(neg, -int(np.ceil(0.75 * k)), side="right"))
-        stop = min(start + max(1, budget_slots // k), max(same_scale, start + 1), n_nonempty)
+        small = _SMALL_CHUNK_SLOTS // k
+        stop = min(start + max(1, budget_slots // k), max(same_scale, start + small, start + 1), n_nonempty)
         chunks.append((order[start:stop], k))
         start = stop
     return chunks
@@ -111,9 +117,13 @@ class _RasterizeToPixels(torch.autograd.Function):
         table = _build_table(means2d, conics, colors, opacities, radii)
         starts = isect_offsets.reshape(-1).to(torch.int64)
         counts = torch.cat([starts[1:], starts.new_tensor([flatten_ids.numel()])]) - starts
+        origins = _tile_origins(torch.arange(starts.numel(), device=starts.device), tw, th, tile_size)
+        starts, counts, flatten_ids = cull_intersections(
+            table, starts, counts, flatten_ids, origins, tile_size, width, height
+        )
         pixels = tile_size * tile_size
         plan = _plan_chunks(counts, max(1, chunk_pairs // pixels))
-        basis = extended_basis(tile_size, table.device, table.dtype)
+        basis = tile_basis(tile_size, table.device, table.dtype)
         out = table.new_zeros(n_images * th * tw, pixels, colors.shape[-1] + 1)
         keep = any(ctx.needs_input_grad[:4])
         saved: list[ChunkState | None] = []
@@ -138,15 +148,15 @@ class _RasterizeToPixels(torch.autograd.Function):
         starts, counts, plan, saved, basis, n_images, th, tw, tile_size, width, height = ctx.layout
         table = _build_table(means2d, conics, colors, opacities, radii)
         grad_tiles = _image_to_tiles(torch.cat([grad_colors, grad_alphas], dim=-1).to(table.dtype), th, tw, tile_size)
-        acc = table.new_zeros(table.shape[0], table.shape[1] - 3)
+        acc = table.new_zeros(table.shape[1] - 3, table.shape[0])  # one row per gradient: index_add_ is faster
         for (tiles, k), state in zip(plan, saved, strict=True):
             rows = _chunk_slots(tiles, k, starts, counts, flatten_ids, table.shape[0] - 1)
             if state is None:
                 origin = _tile_origins(tiles, tw, th, tile_size)
                 state = chunk_forward(table, rows, origin, basis, tile_size, width, height)
             slot_grads = chunk_backward(state, grad_tiles[tiles], basis)
-            acc.index_add_(0, rows.reshape(-1), slot_grads.reshape(-1, slot_grads.shape[-1]))
-        acc = acc[:-1].reshape(*opacities.shape, acc.shape[-1])
+            acc.index_add_(1, rows.reshape(-1), slot_grads.reshape(slot_grads.shape[0], -1))
+        acc = acc[:, :-1].T.reshape(*opacities.shape, acc.shape[0])
         return (
             acc[..., 0:2].contiguous(),
             acc[..., 2:5].contiguous(),
