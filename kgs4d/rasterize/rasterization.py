@@ -82,7 +82,7 @@ def rasterization(
     eps2d: float = 0.3,
     sh_degree: int | None = None,
     packed: bool = False,
-    tile_size: int = 8,
+    tile_size: int = 16,
     backgrounds: torch.Tensor | None = None,
     render_mode: str = "RGB",
     sparse_grad: bool = False,
@@ -122,7 +122,7 @@ def rasterization(
         eps2d: low-pass added to the 2D covariance, pixels^2.
         sh_degree: SH degree 0..3, or None for plain colours.
         packed: gsplat option, only False.
-        tile_size: tile side in pixels; 8 (gsplat: 16) is the fastest on CPU and the image does not depend on it.
+        tile_size: tile side in pixels (16, like gsplat); 8 is faster on CPU and the image does not depend on it.
         backgrounds: background colours, [..., C, D].
         render_mode: ``"RGB"``, ``"D"``, ``"ED"``, ``"RGB+D"`` or ``"RGB+ED"``.
         sparse_grad: gsplat option, only False.

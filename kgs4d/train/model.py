@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -22,13 +23,10 @@ RasterizeFn = Callable[..., tuple[torch.Tensor, torch.Tensor, dict[str, Any]]]
 
 
 def default_rasterize_fn() -> RasterizeFn:
-    """kgs4d's own splatter, imported on first use."""
-    from kgs4d import rasterize
+    """kgs4d's own splatter with 8x8 tiles, its fastest tile size on CPU (the image does not depend on it)."""
+    from kgs4d.rasterize import rasterization
 
-    fn = getattr(rasterize, "rasterization", None)
-    if fn is None:
-        raise RuntimeError("kgs4d.rasterize.rasterization is not available in this install; pass rasterize_fn")
-    return fn
+    return functools.partial(rasterization, tile_size=8)
 
 
 class DynamicGaussians(nn.Module):
