@@ -1,7 +1,8 @@
 """kgs4d's own splatter on the benchmark scene, with the same closure interface as the peers.
 
 The scene is already in kgs4d's conventions, so nothing is converted: ``kgs4d.rasterize.rasterization`` with its
-defaults (eps2d 0.3, near 0.01, 3 sigma radii, tile 16, classic mode, black background).
+defaults (eps2d 0.3, near 0.01, 3 sigma radii, classic mode, black background) except 8x8 tiles, the setting the
+trainer renders with on CPU (the image does not depend on the tile size).
 """
 
 from __future__ import annotations
@@ -27,7 +28,7 @@ def setup() -> dict[str, Any]:
         "torch": torch.__version__,
         "torch_threads": torch.get_num_threads(),
         "torch_interop_threads": torch.get_num_interop_threads(),
-        "entry_points": "kgs4d.rasterize.rasterization (defaults)",
+        "entry_points": "kgs4d.rasterize.rasterization (defaults, tile_size=8)",
     }
 
 
@@ -53,7 +54,16 @@ def prepare(scene: Scene) -> tuple[Any, Any]:
 
     def _render(p: dict[str, torch.Tensor]) -> torch.Tensor:
         colors, _, _ = rasterization(
-            p["means"], p["quats"], p["scales"], p["opacities"], p["colors"], viewmats, Ks, scene.width, scene.height
+            p["means"],
+            p["quats"],
+            p["scales"],
+            p["opacities"],
+            p["colors"],
+            viewmats,
+            Ks,
+            scene.width,
+            scene.height,
+            tile_size=8,
         )
         return colors[0]
 
