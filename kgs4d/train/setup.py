@@ -27,14 +27,10 @@ def default_field_factory(
     """Build a field of the registry, :func:`kgs4d.features.make_field`, with a clear error for unknown names."""
     from kgs4d import features
 
-    make_field = getattr(features, "make_field", None)
-    if make_field is None:
-        raise RuntimeError("kgs4d.features.make_field is not available in this install")
-    names = getattr(features, "FIELDS", None)
-    if names is not None and method not in names:
-        raise ValueError(f"unknown method {method!r}; known methods: {sorted(names)}")
+    if method not in features.FIELDS:
+        raise ValueError(f"unknown method {method!r}; known methods: {sorted(features.FIELDS)}")
     try:
-        return make_field(method, bounds=bounds, **_nested_overrides(features, method, overrides))
+        return features.make_field(method, bounds=bounds, **_nested_overrides(features, method, overrides))
     except KeyError as err:
         raise ValueError(f"unknown method {method!r} ({err})") from err
     except TypeError as err:
@@ -65,12 +61,9 @@ def _nested_overrides(features: Any, method: str, overrides: Mapping[str, Any]) 
 
 def default_init_fn(points: PointCloud, sh_degree: int, opacity: float) -> dict[str, torch.Tensor]:
     """Initialise Gaussians from points with :func:`kgs4d.data.init_gaussians`."""
-    from kgs4d import data
+    from kgs4d.data import init_gaussians
 
-    init = getattr(data, "init_gaussians", None)
-    if init is None:
-        raise RuntimeError("kgs4d.data.init_gaussians is not available in this install")
-    return init(points, sh_degree=sh_degree, opacity=opacity)
+    return init_gaussians(points, sh_degree=sh_degree, opacity=opacity)
 
 
 def initial_points(
