@@ -1,6 +1,6 @@
 """Train and evaluate one D-NeRF scene with one method; results as JSON with the machine's description.
 
-CPU protocol (default): 400x400 (downscale 2), preset ``dnerf-cpu`` (at most about an hour a scene on 2 cores).
+CPU protocol (default): 400x400 (downscale 2), preset ``dnerf-cpu`` (2k steps, about a quarter of an hour a scene).
 GPU protocol of the paper: 800x800, 30k steps, preset ``dnerf``:
 
     python benchmarks/train_dnerf.py --data ../shared/data/dnerf --scene lego --method hybrid
@@ -89,8 +89,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--downscale", type=int, default=None, help="override the protocol's downscale")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = parser.parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
     record = run(args)
     print(json.dumps({k: v for k, v in record.items() if k not in ("per_view", "config")}, indent=2))
     return 0

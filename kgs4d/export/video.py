@@ -124,5 +124,9 @@ def write_mp4(images: Sequence[torch.Tensor], path: Path, fps: float = 24.0) -> 
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    imageio.mimwrite(path, [_to_uint8(img) for img in images], fps=fps)  # type: ignore[arg-type]
+    if not images:
+        raise ValueError("write_mp4 needs at least one image")
+    # H.264 in yuv420p needs even sizes; a block of 2 (not imageio's 16) keeps 200x200 frames unscaled.
+    frames = [_to_uint8(img) for img in images]
+    imageio.mimwrite(path, frames, fps=fps, macro_block_size=2)  # type: ignore[arg-type]
     return path

@@ -58,17 +58,17 @@ def _dnerf() -> TrainConfig:
 
 
 def _dnerf_cpu() -> TrainConfig:
-    """D-NeRF at 400x400 on a CPU in under an hour a scene: fewer steps and a tight Gaussian budget."""
+    """D-NeRF at 400x400 on a 2-core CPU in about a quarter of an hour a scene: 2k steps, a budget of 20k Gaussians."""
     return TrainConfig(
-        iterations=3000,
-        coarse_iterations=500,
+        iterations=2000,
+        coarse_iterations=300,
         background="white",
         sh_degree=1,
-        sh_degree_interval=1000,
+        sh_degree_interval=500,
         init_mode="carve",
         optim=_fast_optim(),
         strategy=DefaultStrategy(
-            refine_start_iter=200, refine_stop_iter=2000, refine_every=100, reset_every=0, max_gaussians=20_000
+            refine_start_iter=200, refine_stop_iter=1500, refine_every=100, reset_every=0, max_gaussians=20_000
         ),
         log_every=50,
         checkpoint_every=500,
