@@ -23,7 +23,7 @@ from kgs4d.train.presets import preset
 from kgs4d.train.setup import FieldFactory
 from kgs4d.train.trainer import Trainer
 
-__all__ = ["DemoConfig", "run_demo"]
+__all__ = ["DemoConfig", "run_demo", "train_method"]
 
 
 @dataclass(frozen=True)
@@ -55,9 +55,27 @@ class DemoConfig:
     seed: int = 0
 
 
-def _train_one(
-    scene: Scene, method: str, config: DemoConfig, out: Path, kwargs: dict[str, Any]
+def train_method(
+    scene: Scene,
+    method: str,
+    config: DemoConfig,
+    out: Path | None,
+    kwargs: dict[str, Any] | None = None,
+    field_overrides: dict[str, Any] | None = None,
 ) -> tuple[Trainer, list[tuple[float, float]]]:
+    """Train one method with the demo's settings, scoring the test views ``config.chart_points`` times on the way.
+
+    Args:
+        scene: the scene.
+        method: a field name of :data:`kgs4d.features.FIELDS`.
+        config: the demo's settings (steps, budget, seed).
+        out: the run's folder (``None``: nothing written).
+        kwargs: keyword arguments of :class:`Trainer` (``rasterize_fn``, ``field_factory``, ``stream``).
+        field_overrides: options of the field, merged over the ``builtin`` preset's (``SMALL_GRID``).
+
+    Returns:
+        The trainer and the ``(training seconds, test PSNR)`` points.
+    """
     n = config.iterations
     strategy = DefaultStrategy(
         refine_start_iter=n // 5, refine_stop_iter=(4 * n) // 5, refine_every=max(n // 10, 1), reset_every=0,
@@ -67,7 +85,9 @@ def _train_one(
         preset("builtin"), method=method, iterations=n, coarse_iterations=n // 4, seed=config.seed,
         init_points=config.init_points, strategy=strategy, log_every=max(n // 20, 1),
     )  # fmt: skip
-    trainer = Trainer(scene, cfg, out, **kwargs)
+    if field_overrides:
+        cfg = dataclasses.replace(cfg, field_overrides={**cfg.field_overrides, **field_overrides})
+    trainer = Trainer(scene, cfg, out, **(kwargs or {}))
     curve = []
     stops = [round(config.iterations * (i + 1) / config.chart_points) for i in range(config.chart_points)]
     for stop in stops:
@@ -112,7 +132,7 @@ def run_demo(
     rows, curves = [], {}
     for method in config.methods:
         _say(stream, f"training {method} for {config.iterations} steps")
-        trainer, curve = _train_one(scene, method, config, out / method, kwargs)
+        trainer, curve = train_method(scene, method, config, out / method, kwargs)
         result = evaluate(trainer.model, scene, trainer.rasterize_fn, out_dir=out / method / "renders")
         row = {"method": method, **trainer.summary(), **{k: v for k, v in result.items() if k != "per_view"}}
         write_report({**row, "per_view": result["per_view"]}, out / method)

@@ -1,0 +1,98 @@
+"""Train field variants on the built-in scene with the demo's settings; test PSNR along training and at the end.
+
+    python benchmarks/field_variants.py --out runs/variants hexplane hybrid "hybrid:translation_scale=1.0" \
+        "hybrid:time_freqs=2,init_hidden=[]"
+
+A variant is ``method`` or ``method:key=value,...`` (values parsed as JSON, else kept as strings); its options go
+to the field on top of the ``builtin`` preset's. Variants run one after another in this process, so their
+training times compare directly.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+from typing import Any
+
+import torch
+
+
+def parse_variant(spec: str) -> tuple[str, dict[str, Any]]:
+    """``"hybrid:time_freqs=2,init_hidden=[]"`` -> ``("hybrid", {"time_freqs": 2, "init_hidden": []})``."""
+    method, _, options = spec.partition(":")
+    overrides: dict[str, Any] = {}
+    for item in filter(None, _split_top_level(options)):
+        key, sep, value = item.partition("=")
+        if not sep:
+            raise ValueError(f"variant {spec!r}: expected key=value, got {item!r}")
+        try:
+            overrides[key.strip()] = json.loads(value)
+        except json.JSONDecodeError:
+            overrides[key.strip()] = value
+    return method, overrides
+
+
+def _split_top_level(text: str) -> list[str]:
+    """Split on commas outside brackets, so that list values keep their commas."""
+    parts, depth, start = [], 0, 0
+    for i, ch in enumerate(text):
+        if ch in "[{":
+            depth += 1
+        elif ch in "]}":
+            depth -= 1
+        elif ch == "," and depth == 0:
+            parts.append(text[start:i])
+            start = i + 1
+    parts.append(text[start:])
+    return parts
+
+
+def main(argv: list[str] | None = None) -> int:
+    from kgs4d.data import BuiltinSceneConfig, load_scene, make_builtin_scene
+    from kgs4d.eval import evaluate
+    from kgs4d.train.demo import DemoConfig, train_method
+
+    parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    parser.add_argument("variants", nargs="+")
+    parser.add_argument("--out", type=Path, default=Path("runs/variants"))
+    parser.add_argument("--iterations", type=int, default=DemoConfig.iterations)
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
+    args = parser.parse_args(argv)
+    if args.threads is not None:
+        torch.set_num_threads(args.threads)
+    config = DemoConfig(iterations=args.iterations)
+    scene_root = args.out / "scene"
+    if not (scene_root / "transforms_train.json").is_file():
+        scene_cfg = BuiltinSceneConfig(
+            seed=config.seed, resolution=config.resolution, n_train=config.n_train, n_val=1, n_test=config.n_test
+        )
+        make_builtin_scene(scene_root, scene_cfg)
+    scene = load_scene(scene_root)
+    rows = []
+    for spec in args.variants:
+        method, overrides = parse_variant(spec)
+        trainer, curve = train_method(scene, method, config, None, field_overrides=overrides)
+        final = evaluate(trainer.model, scene, trainer.rasterize_fn, warmup=0, lpips_net=None)
+        row = {
+            "variant": spec,
+            "curve": curve,
+            "psnr": float(final["psnr"]),
+            "train_time_s": trainer.elapsed_s,
+            "num_gaussians": int(trainer.model.num_gaussians),
+            "field_params": trainer.model.field.num_parameters,
+        }
+        rows.append(row)
+        print(json.dumps(row), flush=True)
+    print("\n| variant | test PSNR along training (dB) | final PSNR | train time (s) | Gaussians | field parameters |")
+    print("|---|---|---|---|---|---|")
+    for r in rows:
+        along = ", ".join(f"{p:.2f}" for _, p in r["curve"])
+        print(f"| `{r['variant']}` | {along} | {r['psnr']:.2f} | {r['train_time_s']:.0f} | {r['num_gaussians']} | "
+              f"{r['field_params']} |")  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
