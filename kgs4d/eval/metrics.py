@@ -88,13 +88,15 @@ def psnr(image: torch.Tensor, target: torch.Tensor, max_val: float = 1.0) -> tor
 
 
 def _gaussian_window(window_size: int, sigma: float, like: torch.Tensor) -> torch.Tensor:
-    return kornia.filters.get_gaussian_kernel2d(
-        (window_size, window_size), (sigma, sigma), device=like.device, dtype=like.dtype
-    )
+    """The normalised 1D Gaussian of the window, [1, window_size] (the 2D window is its outer product)."""
+    return kornia.filters.get_gaussian_kernel1d(window_size, sigma, device=like.device, dtype=like.dtype)
 
 
 def ssim_3dgs_map(image: torch.Tensor, target: torch.Tensor, window_size: int = 11, sigma: float = 1.5) -> torch.Tensor:
     """The SSIM map of 3D-GS / 4D-GS: Gaussian window, zero padding (``border_type="constant"``).
+
+    The window is separable, so the five local moments are blurred in one separable pass (two 1D convolutions
+    over 5 D channels) instead of five dense 2D ones: the same numbers, a fifth of the arithmetic at 11x11.
 
     Args:
         image: images, [B, D, H, W].
@@ -105,19 +107,22 @@ def ssim_3dgs_map(image: torch.Tensor, target: torch.Tensor, window_size: int = 
     Returns:
         The SSIM map, [B, D, H, W].
     """
-    kernel = _gaussian_window(window_size, sigma, image)
-
-    def blur(x: torch.Tensor) -> torch.Tensor:
-        return kornia.filters.filter2d(x, kernel, border_type="constant")
-
-    mu1, mu2 = blur(image), blur(target)
-    mu1_sq, mu2_sq, mu12 = mu1 * mu1, mu2 * mu2, mu1 * mu2
-    sigma1_sq = blur(image * image) - mu1_sq
-    sigma2_sq = blur(target * target) - mu2_sq
-    sigma12 = blur(image * target) - mu12
-    num = (2.0 * mu12 + _C1) * (2.0 * sigma12 + _C2)
-    den = (mu1_sq + mu2_sq + _C1) * (sigma1_sq + sigma2_sq + _C2)
+    mu1, mu2, sigma1_sq, sigma2_sq, sigma12 = _local_moments(image, target, window_size, sigma)
+    num = (2.0 * mu1 * mu2 + _C1) * (2.0 * sigma12 + _C2)
+    den = (mu1 * mu1 + mu2 * mu2 + _C1) * (sigma1_sq + sigma2_sq + _C2)
     return num / den
+
+
+def _local_moments(
+    x: torch.Tensor, y: torch.Tensor, window_size: int, sigma: float
+) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
+    """Windowed means, variances and covariance of x and y [B, D, H, W], zero-padded, in one separable blur."""
+    kernel = _gaussian_window(window_size, sigma, x)
+    stacked = torch.cat([x, y, x * x, y * y, x * y], dim=1)
+    mu1, mu2, e11, e22, e12 = kornia.filters.filter2d_separable(stacked, kernel, kernel, border_type="constant").chunk(
+        5, dim=1
+    )
+    return mu1, mu2, e11 - mu1 * mu1, e22 - mu2 * mu2, e12 - mu1 * mu2
 
 
 def ssim_3dgs(image: torch.Tensor, target: torch.Tensor) -> torch.Tensor:
@@ -159,16 +164,9 @@ def _ms_ssim_levels(height: int, width: int, window_size: int) -> int:
     return max(1, min(len(MS_SSIM_WEIGHTS), 1 + int(math.floor(math.log2(side / window_size)))))
 
 
-def _contrast_structure(x: torch.Tensor, y: torch.Tensor, kernel: torch.Tensor) -> torch.Tensor:
+def _contrast_structure(x: torch.Tensor, y: torch.Tensor, window_size: int, sigma: float) -> torch.Tensor:
     """The contrast-structure term of SSIM averaged over each image, [B]."""
-
-    def blur(v: torch.Tensor) -> torch.Tensor:
-        return kornia.filters.filter2d(v, kernel, border_type="constant")
-
-    mu1, mu2 = blur(x), blur(y)
-    s1 = blur(x * x) - mu1 * mu1
-    s2 = blur(y * y) - mu2 * mu2
-    s12 = blur(x * y) - mu1 * mu2
+    _, _, s1, s2, s12 = _local_moments(x, y, window_size, sigma)
     return ((2.0 * s12 + _C2) / (s1 + s2 + _C2)).mean(dim=(1, 2, 3))
 
 
@@ -193,13 +191,12 @@ def ms_ssim(image: torch.Tensor, target: torch.Tensor, window_size: int = 11, si
     levels = _ms_ssim_levels(x.shape[-2], x.shape[-1], window_size)
     weights = torch.tensor(MS_SSIM_WEIGHTS[:levels], device=x.device, dtype=x.dtype)
     weights = weights / weights.sum()
-    kernel = _gaussian_window(window_size, sigma, x)
     values = []
     for level in range(levels):
         if level == levels - 1:
             values.append(ssim_3dgs_map(x, y, window_size, sigma).mean(dim=(1, 2, 3)).clamp_min(0.0))
             break
-        values.append(_contrast_structure(x, y, kernel).clamp_min(0.0))
+        values.append(_contrast_structure(x, y, window_size, sigma).clamp_min(0.0))
         x = torch.nn.functional.avg_pool2d(x, 2)
         y = torch.nn.functional.avg_pool2d(y, 2)
     stacked = torch.stack(values, dim=-1)
