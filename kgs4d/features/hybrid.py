@@ -38,7 +38,7 @@ class HybridConfig:
         init_hidden: hidden widths of the MLP after the HexPlane or the PE.
         num_gaussians: the number of Gaussians for ``f_init="embedding"``.
         pos_freqs: octaves of PE(p) (spatial module, and ``pe_mlp``).
-        time_freqs: octaves of PE(t) (adapter).
+        time_freqs: octaves of PE(t) (adapter); 2 by default, because more overfit the training times.
         module_hidden: hidden width of every MLP of the adapter and the spatial module.
         branch_depths: linear layers per multi-scale branch; the count is N (paper: 3 identical branches).
         branch_width: hidden width of the branches.
@@ -60,7 +60,7 @@ class HybridConfig:
     init_hidden: tuple[int, ...] = (64,)
     num_gaussians: int = 0
     pos_freqs: int = 10
-    time_freqs: int = 6
+    time_freqs: int = 2
     module_hidden: int = 64
     branch_depths: tuple[int, ...] = (2, 2, 2)
     branch_width: int = 64

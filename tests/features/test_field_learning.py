@@ -50,17 +50,21 @@ def _fit_cached(name, extra):
 
 
 # RMSE of the fitted means over all points and times, as a fraction of the motion's RMS amplitude (about 0.31).
-# Measured (torch 2.13 CPU): mlp 0.07, hexplane 0.04, hybrid 0.04, no-spatial 0.24, no-adapter 0.12,
-# no-multiscale 0.07, pe_mlp 0.08, embedding 0.13.
+# This is a capacity test (every time is a training time), so the hybrid variants use 6 time octaves; the
+# default of 2, chosen because more overfit the training times of real scenes, is tested on its own.
+# Measured (torch 2.13 CPU): mlp 0.07, hexplane 0.04, hybrid 0.04 (0.11 with 2 octaves), no-spatial 0.24,
+# no-adapter 0.12, no-multiscale 0.07, pe_mlp 0.08, embedding 0.13.
+T6 = {"time_freqs": 6}
 CASES = [
     ("mlp", {}, 0.35),
     ("hexplane", {}, 0.1),
-    ("hybrid", {}, 0.1),
-    ("hybrid-no-spatial", {}, 0.35),
-    ("hybrid-no-adapter", {}, 0.35),
-    ("hybrid-no-multiscale", {}, 0.35),
-    ("hybrid", {"f_init": "pe_mlp"}, 0.35),
-    ("hybrid", {"f_init": "embedding", "num_gaussians": N_POINTS}, 0.35),
+    ("hybrid", {}, 0.2),
+    ("hybrid", T6, 0.1),
+    ("hybrid-no-spatial", T6, 0.35),
+    ("hybrid-no-adapter", T6, 0.35),
+    ("hybrid-no-multiscale", T6, 0.35),
+    ("hybrid", {"f_init": "pe_mlp", **T6}, 0.35),
+    ("hybrid", {"f_init": "embedding", "num_gaussians": N_POINTS, **T6}, 0.35),
 ]
 
 
@@ -76,6 +80,6 @@ def test_field_fits_known_motion(name, extra, max_rel_error):
 def test_static_cannot_fit_and_hybrid_hexplane_can():
     amplitude, static_err = _fit("static")
     assert static_err == pytest.approx(amplitude, rel=1e-6)  # no parameters: the error is the motion itself
-    for name in ("hybrid", "hexplane"):
-        _, err = _fit(name)
+    for name, extra in (("hybrid", T6), ("hexplane", {})):
+        _, err = _fit(name, **extra)
         assert static_err / err > 10, f"{name}: static rmse / {name} rmse = {static_err / err:.1f}"

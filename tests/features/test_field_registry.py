@@ -69,7 +69,7 @@ def test_parameter_count_by_hand():
         return sum(w[i] * w[i + 1] + w[i + 1] for i in range(len(w) - 1))
 
     init = planes + mlp(16, 16, d)
-    adapter = mlp(13, hid, d) + mlp(d, hid, d) + mlp(2 * d, hid, d) + mlp(d, hid, d)
+    adapter = mlp(1 + 2 * 2, hid, d) + mlp(d, hid, d) + mlp(2 * d, hid, d) + mlp(d, hid, d)
     spatial = mlp(63, hid, d) + mlp(d, hid, d)
     multiscale = 3 * mlp(d, 16, d) + 3 * d
     fusion = mlp(3 * d, 32, 32)

@@ -97,7 +97,7 @@ def test_time_encoding_uses_pi_octaves():
     field = _field()
     t = torch.tensor([[0.25]], dtype=torch.float64)
     enc = field.adapter.encode_time(t)
-    assert enc.shape == (1, 1 + 2 * 6)
+    assert enc.shape == (1, 1 + 2 * field.config.time_freqs)
     torch.testing.assert_close(enc[0, 1], torch.tensor(math.sin(math.pi * 0.25), dtype=torch.float64))
 
 
