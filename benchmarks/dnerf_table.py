@@ -2,8 +2,9 @@
 
     python benchmarks/dnerf_table.py --runs runs/bench --chart docs/results_dnerf.png
 
-One row per scene and method, then the mean of each method over the scenes that every method finished, and the
-hybrid / baseline ratios of PSNR gain and training time per scene.
+One row per scene and method, then the mean of each method over the scenes that every method finished, and per
+scene the first method against the second: PSNR at equal steps, PSNR at equal training time (the shorter run's,
+read off the curves that ``train_dnerf.py`` records), and the ratio of training times.
 """
 
 from __future__ import annotations
@@ -59,13 +60,38 @@ def table(runs: dict[str, dict[str, dict]], methods: list[str]) -> str:
     return "\n".join(lines) + "\n"
 
 
+def psnr_at(curve: list[list[float]], t: float) -> float | None:
+    """Test PSNR at training time ``t``, linear between the recorded ``(time, PSNR)`` points (None before the first)."""
+    points = sorted((float(a), float(b)) for a, b in curve)
+    if not points or t < points[0][0] - 1e-9:
+        return None
+    for (t0, p0), (t1, p1) in zip(points, points[1:], strict=False):
+        if t <= t1:
+            return p0 + (p1 - p0) * (t - t0) / max(t1 - t0, 1e-12)
+    return points[-1][1]
+
+
 def comparison(runs: dict[str, dict[str, dict]], method: str, baseline: str) -> str:
-    """Per scene: PSNR of ``method`` minus ``baseline`` and the ratio of their training times."""
-    lines = [f"| scene | PSNR {method} - {baseline} (dB) | train time {method} / {baseline} |", "|---|---|---|"]
+    """Per scene: PSNR difference at equal steps and at equal training time (the shorter run's), time ratio.
+
+    The equal-time numbers need the ``curve`` that ``train_dnerf.py --curve-points`` records; without it, "n/a".
+    """
+    lines = [
+        f"| scene | PSNR {method} - {baseline}, equal steps (dB) | equal time: seconds, {method} vs {baseline} PSNR "
+        f"| train time {method} / {baseline} |",
+        "|---|---|---|---|",
+    ]
     for scene in sorted(runs):
         if method in runs[scene] and baseline in runs[scene]:
             a, b = runs[scene][method], runs[scene][baseline]
-            lines.append(f"| {scene} | {a['psnr'] - b['psnr']:+.2f} | {a['train_time_s'] / b['train_time_s']:.2f} |")
+            equal_time = "n/a"
+            if a.get("curve") and b.get("curve"):
+                t = min(a["train_time_s"], b["train_time_s"])
+                pa, pb = psnr_at(a["curve"], t), psnr_at(b["curve"], t)
+                if pa is not None and pb is not None:
+                    equal_time = f"{t:.0f} s: {pa:.2f} vs {pb:.2f}"
+            ratio = a["train_time_s"] / b["train_time_s"]
+            lines.append(f"| {scene} | {a['psnr'] - b['psnr']:+.2f} | {equal_time} | {ratio:.2f} |")
     return "\n".join(lines) + "\n"
 
 
@@ -86,9 +112,12 @@ def main(argv: list[str] | None = None) -> int:
         from kgs4d.eval.chart import quality_time_chart
 
         series = {
-            m: sorted((r[m]["train_time_s"], r[m]["psnr"]) for r in runs.values() if m in r) for m in args.methods
+            f"{m} {scene}": [tuple(p) for p in r[m]["curve"]]
+            for scene, r in sorted(runs.items())
+            for m in args.methods
+            if m in r and r[m].get("curve")
         }
-        quality_time_chart(series, args.chart, title="D-NeRF test PSNR vs training time (one point per scene)")
+        quality_time_chart(series, args.chart, title="D-NeRF test PSNR vs training time, per scene and method")
     return 0
 
 

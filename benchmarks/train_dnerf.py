@@ -48,6 +48,12 @@ def build_config(preset_name: str, method: str, iterations: int | None, device: 
     return config
 
 
+def curve_stops(iterations: int, points: int) -> list[int]:
+    """Steps at which the test split is scored: ``points`` evenly spaced, the last one at ``iterations``."""
+    points = max(points, 1)
+    return [round(iterations * (i + 1) / points) for i in range(points)]
+
+
 def run(args: argparse.Namespace) -> dict:
     from kgs4d.data import load_dnerf
     from kgs4d.eval import evaluate, write_report
@@ -61,8 +67,14 @@ def run(args: argparse.Namespace) -> dict:
     out = args.out / f"{args.scene}_{args.method}_{args.preset}"
     start = time.perf_counter()
     trainer = Trainer(scene, config, out, stream=sys.stderr)
+    curve = []
+    for stop in curve_stops(config.iterations, args.curve_points)[:-1]:
+        trainer.train(until=stop)
+        score = evaluate(trainer.model, scene, trainer.rasterize_fn, background="white", warmup=0, lpips_net=None)
+        curve.append((trainer.elapsed_s, float(score["psnr"])))
     summary = trainer.train()
     result = evaluate(trainer.model, scene, trainer.rasterize_fn, background="white", out_dir=out / "renders")
+    curve.append((trainer.elapsed_s, float(result["psnr"])))
     save_model(trainer.model, config, scene.bounds, out / "model.kgs4d")
     record = {
         "scene": args.scene,
@@ -70,6 +82,7 @@ def run(args: argparse.Namespace) -> dict:
         "protocol": args.preset,
         "resolution": [scene.train[0].width, scene.train[0].height],
         "wall_time_s": time.perf_counter() - start,
+        "curve": curve,
         **summary,
         **result,
         "config": config_to_dict(config),
@@ -89,13 +102,14 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--downscale", type=int, default=None, help="override the protocol's downscale")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--curve-points", type=int, default=5, help="test scores along training (training time, PSNR)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = parser.parse_args(argv)
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     record = run(args)
-    print(json.dumps({k: v for k, v in record.items() if k not in ("per_view", "config")}, indent=2))
+    print(json.dumps({k: v for k, v in record.items() if k not in ("per_view", "config", "curve")}, indent=2))
     return 0
 
 

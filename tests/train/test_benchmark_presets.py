@@ -13,11 +13,15 @@ from tests.train.fakes import fake_field_factory
 _BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "train_dnerf.py"
 
 
-def _bench():
-    spec = importlib.util.spec_from_file_location("train_dnerf", _BENCH)
+def _module(name):
+    spec = importlib.util.spec_from_file_location(name, _BENCH.parent / f"{name}.py")
     mod = importlib.util.module_from_spec(spec)
     spec.loader.exec_module(mod)
     return mod
+
+
+def _bench():
+    return _module("train_dnerf")
 
 
 def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
@@ -38,3 +42,27 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     summary = trainer.train()
     assert summary["step"] == 3 and trainer.active_sh_degree() == 0
     assert all(torch.isfinite(p).all() for p in trainer.model.parameters())
+
+
+def test_train_dnerf_records_a_curve_and_the_table_reads_it(tmp_path, capsys):
+    from tests.data.dataset_writers import write_dnerf
+
+    write_dnerf(tmp_path / "data" / "tiny", sizes=(4, 1, 2), width=16, height=12)
+    bench, table = _bench(), _module("dnerf_table")
+    assert bench.curve_stops(2000, 5) == [400, 800, 1200, 1600, 2000] and bench.curve_stops(7, 0) == [7]
+    for method in ("hexplane", "static"):
+        argv = ["--data", str(tmp_path / "data"), "--scene", "tiny", "--method", method, "--iterations", "4"]
+        bench.main([*argv, "--downscale", "1", "--curve-points", "2", "--out", str(tmp_path / "runs")])
+    record = table.load_runs(tmp_path / "runs")["tiny"]["hexplane"]
+    assert len(record["curve"]) == 2 and record["curve"][-1][1] == record["psnr"] and record["step"] == 4
+    capsys.readouterr()
+    assert table.main(["--runs", str(tmp_path / "runs"), "--methods", "hexplane", "static"]) == 0
+    out = capsys.readouterr().out
+    assert "| tiny | hexplane |" in out and "| mean of 1 | static |" in out and "equal time" in out
+
+
+def test_psnr_at_interpolates_the_curve():
+    table = _module("dnerf_table")
+    curve = [[10.0, 20.0], [20.0, 26.0]]
+    assert table.psnr_at(curve, 15.0) == 23.0 and table.psnr_at(curve, 25.0) == 26.0
+    assert table.psnr_at(curve, 5.0) is None and table.psnr_at([], 1.0) is None
