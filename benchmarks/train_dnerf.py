@@ -37,10 +37,14 @@ def machine() -> dict:
     return info
 
 
-def build_config(preset_name: str, method: str, iterations: int | None, device: str, seed: int):
+def build_config(
+    preset_name: str, method: str, iterations: int | None, device: str, seed: int, field_overrides: dict | None = None
+):
     from kgs4d.train import preset
 
     config = dataclasses.replace(preset(preset_name), method=method, device=device, seed=seed)
+    if field_overrides:
+        config = dataclasses.replace(config, field_overrides={**config.field_overrides, **field_overrides})
     if iterations is not None:
         config = dataclasses.replace(
             config, iterations=iterations, coarse_iterations=min(config.coarse_iterations, iterations // 4)
@@ -63,8 +67,8 @@ def run(args: argparse.Namespace) -> dict:
     preset_name, downscale = PROTOCOLS[args.preset]
     downscale = args.downscale or downscale
     scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
-    config = build_config(preset_name, args.method, args.iterations, args.device, args.seed)
-    out = args.out / f"{args.scene}_{args.method}_{args.preset}"
+    config = build_config(preset_name, args.method, args.iterations, args.device, args.seed, args.field)
+    out = args.out / (args.name or f"{args.scene}_{args.method}_{args.preset}")
     start = time.perf_counter()
     trainer = Trainer(scene, config, out, stream=sys.stderr)
     curve = []
@@ -102,6 +106,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--downscale", type=int, default=None, help="override the protocol's downscale")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--field", type=json.loads, default=None, help="field options as JSON: '{\"time_freqs\": 6}'")
+    parser.add_argument("--name", default=None, help="run folder under --out (default: SCENE_METHOD_PRESET)")
     parser.add_argument("--curve-points", type=int, default=5, help="test scores along training (training time, PSNR)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
