@@ -38,7 +38,7 @@ class HybridConfig:
         init_hidden: hidden widths of the MLP after the HexPlane or the PE.
         num_gaussians: the number of Gaussians for ``f_init="embedding"``.
         pos_freqs: octaves of PE(p) (spatial module, and ``pe_mlp``).
-        time_freqs: octaves of PE(t) (adapter); 2 by default, because more overfit the training times.
+        time_freqs: octaves of PE(t) (adapter); 2 by default, a smooth c_t (docs/features.md gives the measurements).
         module_hidden: hidden width of every MLP of the adapter and the spatial module.
         branch_depths: linear layers per multi-scale branch; the count is N (paper: 3 identical branches).
         branch_width: hidden width of the branches.

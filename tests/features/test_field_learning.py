@@ -51,7 +51,7 @@ def _fit_cached(name, extra):
 
 # RMSE of the fitted means over all points and times, as a fraction of the motion's RMS amplitude (about 0.31).
 # This is a capacity test (every time is a training time), so the hybrid variants use 6 time octaves; the
-# default of 2, chosen because more overfit the training times of real scenes, is tested on its own.
+# default of 2 (a smoother time code, docs/features.md) is tested on its own.
 # Measured (torch 2.13 CPU): mlp 0.07, hexplane 0.04, hybrid 0.04 (0.11 with 2 octaves), no-spatial 0.24,
 # no-adapter 0.12, no-multiscale 0.07, pe_mlp 0.08, embedding 0.13.
 T6 = {"time_freqs": 6}
