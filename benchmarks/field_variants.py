@@ -11,6 +11,7 @@ training times compare directly.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import sys
 from pathlib import Path
@@ -58,6 +59,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("variants", nargs="+")
     parser.add_argument("--out", type=Path, default=Path("runs/variants"))
     parser.add_argument("--iterations", type=int, default=DemoConfig.iterations)
+    parser.add_argument("--seed", type=int, default=0, help="training seed (the scene is always generated with seed 0)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     args = parser.parse_args(argv)
     if args.threads is not None:
@@ -73,7 +75,8 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     for spec in args.variants:
         method, overrides = parse_variant(spec)
-        trainer, curve = train_method(scene, method, config, None, field_overrides=overrides)
+        run_config = dataclasses.replace(config, seed=args.seed)
+        trainer, curve = train_method(scene, method, run_config, None, field_overrides=overrides)
         final = evaluate(trainer.model, scene, trainer.rasterize_fn, warmup=0, lpips_net=None)
         row = {
             "variant": spec,
