@@ -52,7 +52,6 @@ def _split_top_level(text: str) -> list[str]:
 
 def main(argv: list[str] | None = None) -> int:
     from kgs4d.data import BuiltinSceneConfig, load_scene, make_builtin_scene
-    from kgs4d.eval import evaluate
     from kgs4d.train.demo import DemoConfig, train_method
 
     parser = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
@@ -77,11 +76,10 @@ def main(argv: list[str] | None = None) -> int:
         method, overrides = parse_variant(spec)
         run_config = dataclasses.replace(config, seed=args.seed)
         trainer, curve = train_method(scene, method, run_config, None, field_overrides=overrides)
-        final = evaluate(trainer.model, scene, trainer.rasterize_fn, warmup=0, lpips_net=None)
         row = {
             "variant": spec,
             "curve": curve,
-            "psnr": float(final["psnr"]),
+            "psnr": curve[-1][1],  # train_method scores the test split at the last step too
             "train_time_s": trainer.elapsed_s,
             "num_gaussians": int(trainer.model.num_gaussians),
             "field_params": trainer.model.field.num_parameters,

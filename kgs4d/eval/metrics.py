@@ -96,7 +96,7 @@ def ssim_3dgs_map(image: torch.Tensor, target: torch.Tensor, window_size: int = 
     """The SSIM map of 3D-GS / 4D-GS: Gaussian window, zero padding (``border_type="constant"``).
 
     The window is separable, so the five local moments are blurred in one separable pass (two 1D convolutions
-    over 5 D channels) instead of five dense 2D ones: the same numbers, a fifth of the arithmetic at 11x11.
+    over 5 D channels) instead of five dense 2D ones: the same numbers up to rounding, a fifth of the arithmetic.
 
     Args:
         image: images, [B, D, H, W].
@@ -119,9 +119,8 @@ def _local_moments(
     """Windowed means, variances and covariance of x and y [B, D, H, W], zero-padded, in one separable blur."""
     kernel = _gaussian_window(window_size, sigma, x)
     stacked = torch.cat([x, y, x * x, y * y, x * y], dim=1)
-    mu1, mu2, e11, e22, e12 = kornia.filters.filter2d_separable(stacked, kernel, kernel, border_type="constant").chunk(
-        5, dim=1
-    )
+    blurred = kornia.filters.filter2d_separable(stacked, kernel, kernel, border_type="constant")
+    mu1, mu2, e11, e22, e12 = blurred.chunk(5, dim=1)
     return mu1, mu2, e11 - mu1 * mu1, e22 - mu2 * mu2, e12 - mu1 * mu2
 
 

@@ -3,6 +3,7 @@ from __future__ import annotations
 import importlib.util
 from pathlib import Path
 
+import pytest
 import torch
 
 from kgs4d.data import BuiltinSceneConfig, load_dnerf, make_builtin_scene
@@ -66,3 +67,14 @@ def test_psnr_at_interpolates_the_curve():
     curve = [[10.0, 20.0], [20.0, 26.0]]
     assert table.psnr_at(curve, 15.0) == 23.0 and table.psnr_at(curve, 25.0) == 26.0
     assert table.psnr_at(curve, 5.0) is None and table.psnr_at([], 1.0) is None
+
+
+def test_field_variant_specs_parse_and_bad_ones_are_named():
+    parse = _module("field_variants").parse_variant
+    assert parse("hexplane") == ("hexplane", {})
+    assert parse("hybrid:time_freqs=2,init_hidden=[32, 16],f_init=pe_mlp") == (
+        "hybrid",
+        {"time_freqs": 2, "init_hidden": [32, 16], "f_init": "pe_mlp"},
+    )
+    with pytest.raises(ValueError, match="expected key=value, got 'time_freqs'"):
+        parse("hybrid:time_freqs")
