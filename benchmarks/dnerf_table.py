@@ -16,16 +16,8 @@ import sys
 from collections import defaultdict
 from pathlib import Path
 
-COLUMNS = (
-    ("PSNR", "psnr", "{:.2f}"),
-    ("SSIM (3D-GS)", "ssim", "{:.4f}"),
-    ("MS-SSIM", "ms_ssim", "{:.4f}"),
-    ("train time (s)", "train_time_s", "{:.0f}"),
-    ("FPS", "fps", "{:.1f}"),
-    ("Gaussians", "num_gaussians", "{:d}"),
-    ("storage (MB)", "storage_mb", "{:.1f}"),
-    ("peak RSS (MB)", "peak_rss_mb", "{:.0f}"),
-)
+KEYS = ("psnr", "ssim", "ms_ssim", "train_time_s", "fps", "num_gaussians", "storage_mb", "peak_rss_mb")
+"""Result columns of the table (LPIPS and Kornia's SSIM are left out: not measured / nearly equal to 3D-GS's)."""
 
 
 def load_runs(root: Path) -> dict[str, dict[str, dict]]:
@@ -38,26 +30,18 @@ def load_runs(root: Path) -> dict[str, dict[str, dict]]:
 
 
 def table(runs: dict[str, dict[str, dict]], methods: list[str]) -> str:
-    """The markdown table of the runs, rows ordered by scene then ``methods``."""
-    lines = [
-        "| scene | method | " + " | ".join(c[0] for c in COLUMNS) + " |",
-        "|---|---|" + "---|" * len(COLUMNS),
-    ]
-    for scene in sorted(runs):
-        for method in methods:
-            if method in runs[scene]:
-                r = runs[scene][method]
-                cells = [fmt.format(r[key]) for _, key, fmt in COLUMNS]
-                lines.append(f"| {scene} | {method} | " + " | ".join(cells) + " |")
+    """The markdown table of the runs, rows ordered by scene then ``methods``, then each method's mean."""
+    from kgs4d.eval.runner import RESULT_COLUMNS, markdown_table
+
+    columns = [("scene", "scene", "{}"), ("method", "method", "{}")]
+    columns += [c for c in RESULT_COLUMNS if c[0] in KEYS]
+    rows = [runs[s][m] for s in sorted(runs) for m in methods if m in runs[s]]
     complete = [s for s in sorted(runs) if all(m in runs[s] for m in methods)]
-    for method in methods:
-        if complete:
-            cells = []
-            for _, key, fmt in COLUMNS:
-                mean = statistics.fmean(runs[s][method][key] for s in complete)
-                cells.append(fmt.format(round(mean)) if fmt == "{:d}" else fmt.format(mean))
-            lines.append(f"| mean of {len(complete)} | {method} | " + " | ".join(cells) + " |")
-    return "\n".join(lines) + "\n"
+    for method in methods if complete else []:
+        mean = {k: statistics.fmean(runs[s][method][k] for s in complete) for k in KEYS}
+        mean["num_gaussians"] = round(mean["num_gaussians"])
+        rows.append({"scene": f"mean of {len(complete)}", "method": method, **mean})
+    return markdown_table(rows, columns)
 
 
 def psnr_at(curve: list[list[float]], t: float) -> float | None:

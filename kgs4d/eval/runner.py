@@ -124,7 +124,7 @@ def _save_png(rgb: torch.Tensor, path: Path) -> None:
     Image.fromarray((rgb.detach().cpu().numpy() * 255.0).round().astype(np.uint8)).save(path)
 
 
-_COLUMNS = (
+RESULT_COLUMNS: tuple[tuple[str, str, str], ...] = (
     ("method", "method", "{}"),
     ("psnr", "PSNR", "{:.2f}"),
     ("ssim", "SSIM (3D-GS)", "{:.4f}"),
@@ -137,15 +137,24 @@ _COLUMNS = (
     ("storage_mb", "storage (MB)", "{:.2f}"),
     ("peak_rss_mb", "peak RSS (MB)", "{:.0f}"),
 )
+"""Columns of result tables: (result key, title, format)."""
 
 
-def markdown_table(rows: Sequence[Mapping[str, Any]]) -> str:
-    """A markdown table of result rows (missing values shown as ``n/a``)."""
-    head = "| " + " | ".join(title for _, title, _ in _COLUMNS) + " |"
-    sep = "|" + "|".join("---" for _ in _COLUMNS) + "|"
+def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[tuple[str, str, str]] = RESULT_COLUMNS) -> str:
+    """A markdown table of result rows (missing values shown as ``n/a``).
+
+    Args:
+        rows: results, one mapping per row.
+        columns: ``(key, title, format)`` of each column (default: :data:`RESULT_COLUMNS`).
+
+    Returns:
+        The table, one line per row after the header.
+    """
+    head = "| " + " | ".join(title for _, title, _ in columns) + " |"
+    sep = "|" + "|".join("---" for _ in columns) + "|"
     lines = [head, sep]
     for row in rows:
-        cells = [fmt.format(row[key]) if row.get(key) is not None else "n/a" for key, _, fmt in _COLUMNS]
+        cells = [fmt.format(row[key]) if row.get(key) is not None else "n/a" for key, _, fmt in columns]
         lines.append("| " + " | ".join(cells) + " |")
     return "\n".join(lines) + "\n"
 

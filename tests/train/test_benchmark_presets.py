@@ -59,6 +59,8 @@ def test_train_dnerf_records_a_curve_and_the_table_reads_it(tmp_path, capsys):
     capsys.readouterr()
     assert table.main(["--runs", str(tmp_path / "runs"), "--methods", "hexplane", "static"]) == 0
     out = capsys.readouterr().out
+    assert table.main(["--runs", str(tmp_path / "nothing")]) == 1
+    assert "no */metrics.json found" in capsys.readouterr().err
     assert "| tiny | hexplane |" in out and "| mean of 1 | static |" in out and "equal time" in out
 
 
