@@ -11,7 +11,7 @@ from kgs4d.features._checks import check_deform_inputs
 from kgs4d.features.base import DeformationField, DeformedGaussians
 from kgs4d.features.bounds import SceneBounds
 from kgs4d.features.hexplane import HexPlaneConfig, HexPlaneEncoder
-from kgs4d.features.mlp import make_mlp
+from kgs4d.features.mlp import LINEAR_INITS, init_linear_layers, make_mlp, zero_init_last
 
 __all__ = ["HexPlaneField", "HexPlaneFieldConfig"]
 
@@ -24,11 +24,14 @@ class HexPlaneFieldConfig:
         hexplane: the encoder.
         net_width: width of the feature MLP and of the heads (4D-GS ``net_width`` 64).
         defor_depth: linear layers of the feature MLP (4D-GS ``defor_depth``; 0 and 1 both give one layer there).
+        init: ``"torch"`` (PyTorch's default, as in 4D-GS) or ``"kaiming"`` (He weights, zero biases) for every
+            linear layer.
     """
 
     hexplane: HexPlaneConfig = field(default_factory=HexPlaneConfig)
     net_width: int = 64
     defor_depth: int = 1
+    init: str = "torch"
 
 
 class HexPlaneField(DeformationField):
@@ -50,6 +53,8 @@ class HexPlaneField(DeformationField):
         super().__init__()
         if config.net_width < 1:
             raise ValueError(f"HexPlaneFieldConfig: net_width must be positive, got {config.net_width}")
+        if config.init not in LINEAR_INITS:
+            raise ValueError(f"HexPlaneFieldConfig: init must be one of {LINEAR_INITS}, got {config.init!r}")
         self.config = config
         self.bounds = SceneBounds(bounds)
         self.encoder = HexPlaneEncoder(config.hexplane)
@@ -58,6 +63,9 @@ class HexPlaneField(DeformationField):
         self.head_translation = nn.Sequential(nn.ReLU(), make_mlp(width, [width], 3, zero_last=True))
         self.head_scale = nn.Sequential(nn.ReLU(), make_mlp(width, [width], 3, zero_last=True))
         self.head_rotation = nn.Sequential(nn.ReLU(), make_mlp(width, [width], 4, zero_last=True))
+        init_linear_layers(self, config.init)
+        for head in (self.head_translation, self.head_scale, self.head_rotation):
+            zero_init_last(head)
 
     def set_bounds(self, lower: torch.Tensor, upper: torch.Tensor) -> None:
         """Set the scene box that positions are normalised by (see :class:`SceneBounds`)."""

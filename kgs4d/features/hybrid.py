@@ -17,7 +17,7 @@ from kgs4d.features.base import DeformationField, DeformedGaussians
 from kgs4d.features.bounds import SceneBounds
 from kgs4d.features.hexplane import HexPlaneConfig
 from kgs4d.features.init_features import EmbeddingInit, HexPlaneInit, PEMLPInit
-from kgs4d.features.mlp import make_mlp
+from kgs4d.features.mlp import LINEAR_INITS, init_linear_layers, make_mlp, zero_init_last
 from kgs4d.features.modules import DynamicFeatureAdapter, MultiScaleIntegration, SpatialRelationModule
 from kgs4d.features.quaternion import compose_rotation
 
@@ -52,6 +52,9 @@ class HybridConfig:
         use_spatial: keep the spatial relation module (ablation switch).
         use_adapter: keep the dynamic feature adapter; without it f_adapt = f_init.
         use_multiscale: keep the multi-scale integration module.
+        init: ``"kaiming"`` (He weights, zero biases) or ``"torch"`` (PyTorch's default) for every linear layer;
+            the paper does not say. With PyTorch's default, the eight layers between the HexPlane and the heads
+            shrink the signal so much that motion is learned several times more slowly (docs/features.md).
     """
 
     f_init: str = "hexplane"
@@ -74,6 +77,7 @@ class HybridConfig:
     use_spatial: bool = True
     use_adapter: bool = True
     use_multiscale: bool = True
+    init: str = "kaiming"
 
 
 class HybridField(DeformationField):
@@ -93,6 +97,8 @@ class HybridField(DeformationField):
             raise ValueError(f"HybridConfig: f_init must be one of {F_INIT_CHOICES}, got {config.f_init!r}")
         if min(config.feature_dim, config.fusion_hidden, config.fusion_dim, config.head_hidden) < 1:
             raise ValueError(f"HybridConfig: widths must be positive, got {config}")
+        if config.init not in LINEAR_INITS:
+            raise ValueError(f"HybridConfig: init must be one of {LINEAR_INITS}, got {config.init!r}")
         self.config = config
         self.bounds = SceneBounds(bounds)
         d = config.feature_dim
@@ -109,6 +115,9 @@ class HybridField(DeformationField):
         self.head_translation = make_mlp(config.fusion_dim, [config.head_hidden], 3, zero_last=True)
         self.head_scale = make_mlp(config.fusion_dim, [config.head_hidden], 3, zero_last=True)
         self.head_rotation = make_mlp(config.fusion_dim, [config.head_hidden], 4, zero_last=True)
+        init_linear_layers(self, config.init)
+        for head in (self.head_translation, self.head_scale, self.head_rotation):
+            zero_init_last(head)
 
     def set_bounds(self, lower: torch.Tensor, upper: torch.Tensor) -> None:
         """Set the scene box that canonical positions are normalised by (see :class:`SceneBounds`)."""

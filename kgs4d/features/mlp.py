@@ -1,4 +1,4 @@
-"""A small MLP builder: linear layers with ReLU between them, optionally a zero-initialised last layer."""
+"""A small MLP builder (linear layers with ReLU between them, optionally a zero-initialised last layer) and inits."""
 
 from __future__ import annotations
 
@@ -7,7 +7,10 @@ from collections.abc import Sequence
 import torch
 from torch import nn
 
-__all__ = ["make_mlp", "zero_init_last"]
+__all__ = ["LINEAR_INITS", "init_linear_layers", "make_mlp", "zero_init_last"]
+
+LINEAR_INITS = ("kaiming", "torch")
+"""Accepted names of :func:`init_linear_layers`."""
 
 
 def make_mlp(
@@ -42,9 +45,34 @@ def make_mlp(
     return mlp
 
 
-def zero_init_last(mlp: nn.Sequential) -> None:
-    """Zero the weight and bias of the last linear layer of ``mlp`` in place."""
-    last = [m for m in mlp if isinstance(m, nn.Linear)][-1]
+def zero_init_last(mlp: nn.Module) -> None:
+    """Zero the weight and bias of the last linear layer inside ``mlp`` (in module order) in place."""
+    last = [m for m in mlp.modules() if isinstance(m, nn.Linear)][-1]
     with torch.no_grad():
         last.weight.zero_()
         last.bias.zero_()
+
+
+def init_linear_layers(module: nn.Module, init: str) -> None:
+    """Re-initialise every ``nn.Linear`` inside ``module`` in place.
+
+    ``"torch"`` keeps PyTorch's default (uniform with variance ``1 / (3 fan_in)``): a ReLU layer then shrinks the
+    signal's standard deviation by about 0.4, so a stack of eight leaves the output nearly blind to its input.
+    ``"kaiming"`` draws He-uniform weights for ReLU (variance ``2 / fan_in``) and zero biases, which keeps the
+    signal's scale through the stack. Zero the heads' last layers afterwards (:func:`zero_init_last`).
+
+    Args:
+        module: the module whose linear layers are set.
+        init: one of :data:`LINEAR_INITS`.
+
+    Raises:
+        ValueError: an unknown ``init``.
+    """
+    if init not in LINEAR_INITS:
+        raise ValueError(f"init must be one of {LINEAR_INITS}, got {init!r}")
+    if init == "torch":
+        return
+    for layer in module.modules():
+        if isinstance(layer, nn.Linear):
+            nn.init.kaiming_uniform_(layer.weight, nonlinearity="relu")
+            nn.init.zeros_(layer.bias)

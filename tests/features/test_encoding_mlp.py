@@ -5,6 +5,7 @@ import torch
 from features_testutil import manual_pe
 
 from kgs4d.features import PositionalEncoding, encoding_dim, make_mlp, positional_encoding
+from kgs4d.features.mlp import init_linear_layers, zero_init_last
 
 
 @pytest.mark.parametrize("dtype", [torch.float32, torch.float64])
@@ -41,3 +42,19 @@ def test_make_mlp_layers_and_zero_init():
     zero = make_mlp(4, [8], 2, zero_last=True)
     assert torch.count_nonzero(zero(torch.randn(3, 4))) == 0
     assert torch.count_nonzero(zero[0].weight) > 0
+
+
+def test_init_linear_layers():
+    torch.manual_seed(0)
+    mlp = torch.nn.Sequential(torch.nn.ReLU(), make_mlp(400, [400], 3))
+    before = [p.clone() for p in mlp.parameters()]
+    init_linear_layers(mlp, "torch")
+    assert all(torch.equal(a, b) for a, b in zip(before, mlp.parameters(), strict=True))
+    init_linear_layers(mlp, "kaiming")
+    first = mlp[1][0]
+    assert first.weight.var().item() == pytest.approx(2 / 400, rel=0.05)
+    assert torch.count_nonzero(first.bias) == 0
+    zero_init_last(mlp)  # finds the last linear layer inside nested containers
+    assert torch.count_nonzero(mlp[1][-1].weight) == 0 and torch.count_nonzero(first.weight) > 0
+    with pytest.raises(ValueError, match="init must be one of"):
+        init_linear_layers(mlp, "he")

@@ -8,8 +8,10 @@ from kgs4d.features import FIELDS, HybridConfig, HybridField, make_field
 VARIANTS = [(name, {}) for name in FIELDS] + [
     ("hybrid", {"f_init": "pe_mlp"}),
     ("hybrid", {"f_init": "embedding", "num_gaussians": 6}),
+    ("hybrid", {"init": "torch"}),
+    ("hexplane", {"init": "kaiming"}),
 ]
-IDS = [n + ("-" + e["f_init"] if e else "") for n, e in VARIANTS]
+IDS = [n + "".join(f"-{e[k]}" for k in ("f_init", "init") if k in e) for n, e in VARIANTS]
 
 
 @pytest.mark.parametrize(("name", "extra"), VARIANTS, ids=IDS)
@@ -150,3 +152,15 @@ def test_embedding_follows_densification():
     with pytest.raises(ValueError, match="1D integer"):
         field.remap(torch.zeros(3))
     small_field("hybrid", f_init="pe_mlp").remap(parents)  # no per-Gaussian state: a no-op
+
+
+def test_kaiming_init_keeps_the_signal_through_the_hybrid_stack():
+    """PyTorch's default init leaves h nearly constant over points; He weights keep it varying (docs/features.md)."""
+    points, t = torch.rand(500, 3) * 3.2 - 1.6, torch.rand(500, 1)
+    spread = {}
+    for init in ("torch", "kaiming"):
+        torch.manual_seed(0)
+        spread[init] = make_field("hybrid", init=init).features(points, t)["h"].std(dim=0).mean()
+    assert spread["kaiming"] > 10 * spread["torch"]
+    with pytest.raises(ValueError, match="init must be one of"):
+        make_field("hexplane", init="xavier")

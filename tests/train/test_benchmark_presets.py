@@ -1,6 +1,7 @@
 from __future__ import annotations
 
 import importlib.util
+import json
 from pathlib import Path
 
 import pytest
@@ -80,3 +81,36 @@ def test_field_variant_specs_parse_and_bad_ones_are_named():
     )
     with pytest.raises(ValueError, match="expected key=value, got 'time_freqs'"):
         parse("hybrid:time_freqs")
+
+
+def test_field_motion_fit_learns_a_saved_models_motion(tmp_path, capsys):
+    """A model file whose field moves its means; a fresh field of the same kind fits that motion."""
+    from kgs4d.export.model_file import save_model
+    from kgs4d.train import TrainConfig
+    from kgs4d.train.model import DynamicGaussians
+    from kgs4d.train.setup import default_field_factory
+
+    small = {"hexplane": {"feature_dim": 4, "resolution": (6, 6, 6, 4), "multires": (1,)}, "net_width": 8}
+    torch.manual_seed(0)
+    bounds = (-torch.ones(3), torch.ones(3))
+    field = default_field_factory("hexplane", bounds, small)
+    with torch.no_grad():
+        for p in field.head_translation.parameters():
+            p.add_(0.3 * torch.randn_like(p))
+    n = 40
+    splats = {"means": torch.rand(n, 3) * 2 - 1, "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+              "scales": torch.full((n, 3), -3.0), "opacities": torch.zeros(n), "sh0": torch.zeros(n, 1, 3),
+              "shN": torch.zeros(n, 0, 3)}  # fmt: skip
+    path = save_model(DynamicGaussians(splats, field, 0), TrainConfig(method="hexplane", field_overrides=small),
+                      bounds, tmp_path / "model.kgs4d")  # fmt: skip
+    bench = _module("field_motion_fit")
+    spec = "hexplane:hexplane=" + '{"feature_dim":4,"resolution":[6,6,6,4],"multires":[1]},net_width=8'
+    assert bench.main([str(path), spec, "--steps", "300", "--times", "5", "--threads", "1"]) == 0
+    out = capsys.readouterr().out
+    row = json.loads(next(line for line in out.splitlines() if line.startswith("{")))
+    start_rms = float(out.split("RMS translation ")[1].split()[0])
+    assert row["errors"][-1][0] == 300 and row["errors"][-1][1] < 0.5 * start_rms
+    static_model = DynamicGaussians(splats, default_field_factory("static", bounds, {}), 0)
+    static = save_model(static_model, TrainConfig(method="static"), bounds, tmp_path / "s.kgs4d")
+    with pytest.raises(SystemExit, match="no deformation field"):
+        bench.main([str(static), "hexplane"])
