@@ -38,14 +38,23 @@ def machine() -> dict:
 
 
 def build_config(
-    preset_name: str, method: str, iterations: int | None, device: str, seed: int, field_overrides: dict | None = None
+    preset_name: str,
+    method: str,
+    iterations: int | None,
+    device: str,
+    seed: int,
+    field_overrides: dict | None = None,
+    scale: bool = False,
 ):
-    from kgs4d.train import preset
+    """The preset with the run's options; ``iterations`` alone cuts the run, with ``scale`` it scales the schedule."""
+    from kgs4d.train import preset, scale_schedule
 
     config = dataclasses.replace(preset(preset_name), method=method, device=device, seed=seed)
     if field_overrides:
         config = dataclasses.replace(config, field_overrides={**config.field_overrides, **field_overrides})
-    if iterations is not None:
+    if iterations is not None and scale:
+        config = scale_schedule(config, iterations)
+    elif iterations is not None:
         config = dataclasses.replace(
             config, iterations=iterations, coarse_iterations=min(config.coarse_iterations, iterations // 4)
         )
@@ -67,7 +76,9 @@ def run(args: argparse.Namespace) -> dict:
     preset_name, downscale = PROTOCOLS[args.preset]
     downscale = args.downscale or downscale
     scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
-    config = build_config(preset_name, args.method, args.iterations, args.device, args.seed, args.field)
+    config = build_config(
+        preset_name, args.method, args.iterations, args.device, args.seed, args.field, args.scale_schedule
+    )
     out = args.out / (args.name or f"{args.scene}_{args.method}_{args.preset}")
     start = time.perf_counter()
     trainer = Trainer(scene, config, out, stream=sys.stderr)
@@ -103,6 +114,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--method", default="hybrid")
     parser.add_argument("--preset", default="cpu", choices=sorted(PROTOCOLS))
     parser.add_argument("--iterations", type=int, default=None)
+    parser.add_argument(
+        "--scale-schedule", action="store_true", help="with --iterations: scale coarse stage and densification too"
+    )
     parser.add_argument("--downscale", type=int, default=None, help="override the protocol's downscale")
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)

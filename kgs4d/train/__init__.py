@@ -6,7 +6,7 @@ from kgs4d.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, atomic_sa
 from kgs4d.train.config import LrSchedule, OptimConfig, StrategyConfig, TrainConfig, config_from_dict, config_to_dict
 from kgs4d.train.losses import photometric_loss
 from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians, RasterizeFn, default_rasterize_fn
-from kgs4d.train.presets import OPTIM_PRESETS, PRESETS, optim_preset, preset
+from kgs4d.train.presets import OPTIM_PRESETS, PRESETS, optim_preset, preset, scale_schedule
 from kgs4d.train.trainer import Trainer, frame_batch
 
 __all__ = [
@@ -31,4 +31,5 @@ __all__ = [
     "optim_preset",
     "photometric_loss",
     "preset",
+    "scale_schedule",
 ]

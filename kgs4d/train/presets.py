@@ -9,7 +9,7 @@ from typing import Any
 from kgs4d.strategy import DefaultStrategy
 from kgs4d.train.config import LrSchedule, OptimConfig, TrainConfig
 
-__all__ = ["OPTIM_PRESETS", "PRESETS", "SMALL_GRID", "optim_preset", "preset"]
+__all__ = ["OPTIM_PRESETS", "PRESETS", "SMALL_GRID", "optim_preset", "preset", "scale_schedule"]
 
 
 def _paper_optim() -> OptimConfig:
@@ -158,3 +158,45 @@ def optim_preset(name: str) -> OptimConfig:
     if name not in OPTIM_PRESETS:
         raise ValueError(f"unknown optimiser preset {name!r}; known: {sorted(OPTIM_PRESETS)}")
     return OPTIM_PRESETS[name]()
+
+
+def scale_schedule(config: TrainConfig, iterations: int) -> TrainConfig:
+    """The same run at another length: every step count of the schedule scaled by ``iterations / config.iterations``.
+
+    Scaled: the coarse stage, the SH-degree interval, and the strategy's refinement window, period and opacity
+    reset (a strategy without these fields is kept as it is). Learning rates already follow the run's fraction.
+    Useful for comparing methods at equal training time: shorten the slower method's run as a whole.
+
+    Args:
+        config: the run to scale.
+        iterations: the new number of steps, >= 1.
+
+    Returns:
+        The scaled config.
+
+    Raises:
+        ValueError: ``iterations < 1``.
+    """
+    if iterations < 1:
+        raise ValueError(f"scale_schedule: iterations must be >= 1, got {iterations}")
+    factor = iterations / config.iterations
+
+    def scaled(steps: int, least: int = 0) -> int:
+        return max(round(steps * factor), least)
+
+    strategy = config.strategy
+    if isinstance(strategy, DefaultStrategy):
+        strategy = dataclasses.replace(
+            strategy,
+            refine_start_iter=scaled(strategy.refine_start_iter),
+            refine_stop_iter=scaled(strategy.refine_stop_iter),
+            refine_every=scaled(strategy.refine_every, 1),
+            reset_every=scaled(strategy.reset_every, 1) if strategy.reset_every else 0,
+        )
+    return dataclasses.replace(
+        config,
+        iterations=iterations,
+        coarse_iterations=min(scaled(config.coarse_iterations), iterations),
+        sh_degree_interval=scaled(config.sh_degree_interval, 1),
+        strategy=strategy,
+    )

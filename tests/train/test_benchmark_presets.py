@@ -34,6 +34,8 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     assert full.iterations == 30_000 and full.coarse_iterations == 3000 and full.background == "white"
     cfg = bench.build_config("dnerf", "tiny", 3, "cpu", 0)
     assert cfg.iterations == 3 and cfg.optim == full.optim and cfg.strategy == full.strategy
+    scaled = bench.build_config("dnerf-cpu", "tiny", 1000, "cpu", 0, None, scale=True)
+    assert scaled.coarse_iterations == 150 and scaled.strategy.refine_stop_iter == 750
     root = make_builtin_scene(tmp_path / "s", BuiltinSceneConfig(resolution=16, n_train=3, n_val=1, n_test=1,
                                                                  supersample=1))  # fmt: skip
     scene = load_dnerf(root)

@@ -147,6 +147,22 @@ def test_invalid_configs_and_presets():
         assert isinstance(preset(name), TrainConfig)
 
 
+def test_scale_schedule_scales_every_step_count():
+    from kgs4d.train import scale_schedule
+
+    full = preset("dnerf-cpu")
+    half = scale_schedule(full, 1000)
+    assert (half.iterations, half.coarse_iterations, half.sh_degree_interval) == (1000, 150, 250)
+    s = half.strategy
+    assert (s.refine_start_iter, s.refine_stop_iter, s.refine_every, s.reset_every) == (100, 750, 50, 0)
+    assert s.max_gaussians == full.strategy.max_gaussians and half.optim == full.optim
+    assert scale_schedule(full, 2000) == full
+    gpu = scale_schedule(preset("dnerf"), 3)
+    assert gpu.coarse_iterations == 0 and gpu.strategy.refine_every == 1 and gpu.strategy.reset_every == 1
+    with pytest.raises(ValueError, match="iterations must be >= 1"):
+        scale_schedule(full, 0)
+
+
 def test_unknown_method_is_a_clear_error(tiny_scene, tiny_config, injected):
     with pytest.raises(ValueError, match="unknown method 'nope'"):
         Trainer(tiny_scene, dataclasses.replace(tiny_config, method="nope"), **injected)
