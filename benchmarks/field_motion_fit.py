@@ -43,7 +43,7 @@ def translation_targets(model, times: torch.Tensor) -> torch.Tensor:
 
 def fit_motion(field, means, quats, scales, times, targets, optim, steps: int, checkpoints, seed: int = 0):
     """Fit ``field`` to ``targets`` [T, N, 3]; returns ``([(step, rms error)], median seconds per step)``."""
-    from kgs4d.train.optim import make_field_optimizer
+    from kgs4d.train.optim import make_field_optimizer, set_field_learning_rates
 
     optimizer = make_field_optimizer(field, optim)
     if optimizer is None:
@@ -51,10 +51,7 @@ def fit_motion(field, means, quats, scales, times, targets, optim, steps: int, c
     generator = torch.Generator().manual_seed(seed)
     errors, step_times = [], []
     for step in range(steps):
-        frac = step / max(steps - 1, 1)
-        for group in optimizer.param_groups:
-            sched = (optim.grid or optim.field) if group["name"] == "grid" else optim.field
-            group["lr"] = sched.at(frac)
+        set_field_learning_rates(optimizer, optim, step / max(steps - 1, 1))
         i = int(torch.randint(len(times), (1,), generator=generator))
         start = time.perf_counter()
         moved = field(means, quats, scales, float(times[i])).means

@@ -11,7 +11,13 @@ from kgs4d.features.base import DeformationField
 from kgs4d.features.hexplane import HexPlaneEncoder
 from kgs4d.train.config import LrSchedule, OptimConfig
 
-__all__ = ["field_param_groups", "make_field_optimizer", "make_splat_optimizers", "set_learning_rates"]
+__all__ = [
+    "field_param_groups",
+    "make_field_optimizer",
+    "make_splat_optimizers",
+    "set_field_learning_rates",
+    "set_learning_rates",
+]
 
 _SPLAT_LR = ("means", "quats", "scales", "opacities", "sh0", "shN")
 
@@ -78,7 +84,12 @@ def set_learning_rates(
             group["lr"] = lr
     if field_optimizer is not None:
         fine = max(step - coarse_iterations, 0) / max(iterations - coarse_iterations - 1, 1)
-        for group in field_optimizer.param_groups:
-            sched = (optim.grid or optim.field) if group.get("name") == "grid" else optim.field
-            group["lr"] = sched.at(fine)
+        set_field_learning_rates(field_optimizer, optim, fine)
     return splat_optimizers["means"].param_groups[0]["lr"]
+
+
+def set_field_learning_rates(field_optimizer: torch.optim.Optimizer, optim: OptimConfig, fraction: float) -> None:
+    """Set the rates of the field's ``deformation`` and ``grid`` groups at ``fraction`` in [0, 1] of their decay."""
+    for group in field_optimizer.param_groups:
+        sched = (optim.grid or optim.field) if group.get("name") == "grid" else optim.field
+        group["lr"] = sched.at(fraction)
