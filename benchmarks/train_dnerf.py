@@ -45,11 +45,14 @@ def build_config(
     seed: int,
     field_overrides: dict | None = None,
     scale: bool = False,
+    field_precision: str = "float32",
 ):
     """The preset with the run's options; ``iterations`` alone cuts the run, with ``scale`` it scales the schedule."""
     from kgs4d.train import preset, scale_schedule
 
-    config = dataclasses.replace(preset(preset_name), method=method, device=device, seed=seed)
+    config = dataclasses.replace(
+        preset(preset_name), method=method, device=device, seed=seed, field_precision=field_precision
+    )
     if field_overrides:
         config = dataclasses.replace(config, field_overrides={**config.field_overrides, **field_overrides})
     if iterations is not None and scale:
@@ -77,8 +80,9 @@ def run(args: argparse.Namespace) -> dict:
     downscale = args.downscale or downscale
     scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
     config = build_config(
-        preset_name, args.method, args.iterations, args.device, args.seed, args.field, args.scale_schedule
-    )
+        preset_name, args.method, args.iterations, args.device, args.seed, args.field, args.scale_schedule,
+        args.field_precision,
+    )  # fmt: skip
     out = args.out / (args.name or f"{args.scene}_{args.method}_{args.preset}")
     start = time.perf_counter()
     trainer = Trainer(scene, config, out, stream=sys.stderr)
@@ -121,6 +125,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--device", default="cpu")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--field", type=json.loads, default=None, help="field options as JSON: '{\"time_freqs\": 6}'")
+    parser.add_argument(
+        "--field-precision", default="float32", choices=("float32", "bfloat16"), help="the field's linear layers"
+    )
     parser.add_argument("--name", default=None, help="run folder under --out (default: SCENE_METHOD_PRESET)")
     parser.add_argument("--curve-points", type=int, default=5, help="test scores along training (training time, PSNR)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")

@@ -18,7 +18,7 @@ __all__ = ["build_parser", "main"]
 _TRAIN_OPTIONS = {
     "method": str, "iterations": int, "coarse_iterations": int, "batch_size": int, "seed": int,
     "sh_degree": int, "ssim_lambda": float, "background": str, "init_points": int, "log_every": int,
-    "checkpoint_every": int, "device": str,
+    "checkpoint_every": int, "device": str, "field_precision": str,
 }  # fmt: skip
 
 

@@ -9,7 +9,7 @@ import torch
 
 from kgs4d import __version__
 from kgs4d.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, atomic_save, load_checked
-from kgs4d.train.config import TrainConfig, config_from_dict, config_to_dict
+from kgs4d.train.config import FIELD_PRECISIONS, TrainConfig, config_from_dict, config_to_dict
 from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians
 from kgs4d.train.setup import FieldFactory, default_field_factory
 
@@ -67,7 +67,8 @@ def load_model(
         config = config_from_dict(payload["config"])
         bounds = (payload["bounds"][0], payload["bounds"][1])
         field = (field_factory or default_field_factory)(payload["method"], bounds, payload["field_overrides"])
-        model = DynamicGaussians({k: payload["splats"][k] for k in SPLAT_KEYS}, field, int(payload["sh_degree"]))
+        splats = {k: payload["splats"][k] for k in SPLAT_KEYS}
+        model = DynamicGaussians(splats, field, int(payload["sh_degree"]), FIELD_PRECISIONS[config.field_precision])
         if field is not None:
             _load_field(field, payload)
     except (KeyError, TypeError, RuntimeError) as err:

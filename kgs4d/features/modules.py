@@ -71,11 +71,25 @@ class DynamicFeatureAdapter(nn.Module):
         self.out_dim = feature_dim
 
     def forward(self, f_init: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
-        """Adapt features f_init [N, D] to times t [N, 1]; returns f_adapt [N, D]."""
-        c_t = self.mlp_time(self.encode_time(t))
+        """Adapt features f_init [N, D] to times t [N, 1]; returns f_adapt [N, D].
+
+        When all N times are equal (one rendered view), the time-only parts, ``c_t``, ``MLP_trans(c_t)`` and
+        c_t's share of MLP_gate's first layer, are computed once and broadcast: the same values, 11% fewer
+        multiply-adds for the default widths.
+        """
+        shared = t.shape[0] > 1 and bool(torch.all(t == t[:1]).item())
+        c_t = self.mlp_time(self.encode_time(t[:1] if shared else t))  # [1 or N, D]
         s = torch.sigmoid(self.mlp_imp(f_init))
-        g = torch.sigmoid(self.mlp_gate(torch.cat([f_init, c_t], dim=-1)))
+        g = torch.sigmoid(self._gate(f_init, c_t))
         return dynamic_adapt(f_init, s, g, self.mlp_trans(c_t))
+
+    def _gate(self, f_init: torch.Tensor, c_t: torch.Tensor) -> torch.Tensor:
+        """``MLP_gate([f_init; c_t])`` with the first layer split by input, so a broadcast c_t [1, D] works."""
+        first = self.mlp_gate[0]
+        assert isinstance(first, nn.Linear)
+        w_f, w_c = first.weight.split(f_init.shape[-1], dim=1)
+        hidden = nn.functional.linear(f_init, w_f, first.bias) + nn.functional.linear(c_t, w_c)
+        return self.mlp_gate[1:](hidden)
 
 
 class SpatialRelationModule(nn.Module):

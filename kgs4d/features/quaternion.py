@@ -37,6 +37,7 @@ def compose_rotation(quats: torch.Tensor, delta: torch.Tensor, scale: float) -> 
     Returns:
         The rotated quaternions, [N, 4].
     """
+    delta = delta.to(quats.dtype)  # a bfloat16 head output under autocast
     identity = torch.zeros_like(delta)
     identity[..., 0] = 1.0
     dq = torch.nn.functional.normalize(identity + scale * delta, dim=-1)

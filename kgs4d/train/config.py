@@ -8,9 +8,16 @@ from collections.abc import Mapping
 from dataclasses import dataclass, field
 from typing import Any, Literal
 
+import torch
+
 from kgs4d.strategy import DefaultStrategy
 
-__all__ = ["LrSchedule", "OptimConfig", "StrategyConfig", "TrainConfig", "config_from_dict", "config_to_dict"]
+__all__ = [
+    "FIELD_PRECISIONS",
+    "LrSchedule", "OptimConfig", "StrategyConfig", "TrainConfig", "config_from_dict", "config_to_dict"]
+
+FIELD_PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
+"""Accepted :attr:`TrainConfig.field_precision` names and the dtype the field's linear layers compute in."""
 
 StrategyConfig = DefaultStrategy
 """The strategy's hyperparameters are its own frozen dataclass (gsplat's design)."""
@@ -92,6 +99,9 @@ class TrainConfig:
         log_every: steps between progress lines and JSONL records.
         checkpoint_every: steps between checkpoints (0: only at the end and on interruption).
         device: device to train on (``"cpu"``, ``"cuda"``, ...).
+        field_precision: ``"float32"``, or ``"bfloat16"`` to run the field's linear layers under
+            ``torch.autocast`` (faster where the hardware has bf16 matrix units: CPUs with AMX, recent GPUs). The
+            Gaussians, the renderer and the loss stay float32 (docs/training.md gives the measured cost in PSNR).
     """
 
     method: str = "hybrid"
@@ -113,6 +123,7 @@ class TrainConfig:
     log_every: int = 100
     checkpoint_every: int = 1000
     device: str = "cpu"
+    field_precision: Literal["float32", "bfloat16"] = "float32"
 
     def __post_init__(self) -> None:
         _check_config(self)
@@ -140,6 +151,8 @@ def _check_config(c: TrainConfig) -> None:
         problems.append(f"init_opacity must lie in (0, 1), got {c.init_opacity}")
     if c.init_mode not in ("auto", "random", "carve"):
         problems.append(f"init_mode must be 'auto', 'random' or 'carve', got {c.init_mode!r}")
+    if c.field_precision not in FIELD_PRECISIONS:
+        problems.append(f"field_precision must be one of {sorted(FIELD_PRECISIONS)}, got {c.field_precision!r}")
     if c.log_every < 1 or c.checkpoint_every < 0:
         problems.append("log_every must be >= 1 and checkpoint_every >= 0")
     for name in ("means", "quats", "scales", "opacities", "sh0", "shN", "field"):

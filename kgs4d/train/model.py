@@ -36,15 +36,24 @@ class DynamicGaussians(nn.Module):
         splats: raw parameters keyed by :data:`SPLAT_KEYS`, each with N rows.
         field: deformation field, or ``None`` for static Gaussians.
         sh_degree: largest SH degree of the colours.
+        field_dtype: ``torch.float32``, or ``torch.bfloat16`` to evaluate the field under ``torch.autocast``; its
+            outputs are returned in the splats' dtype either way.
     """
 
-    def __init__(self, splats: Mapping[str, torch.Tensor], field: DeformationField | None, sh_degree: int) -> None:
+    def __init__(
+        self,
+        splats: Mapping[str, torch.Tensor],
+        field: DeformationField | None,
+        sh_degree: int,
+        field_dtype: torch.dtype = torch.float32,
+    ) -> None:
         super().__init__()
         missing = [k for k in SPLAT_KEYS if k not in splats]
         KORNIA_CHECK(not missing, f"splats lack {missing}")
         self.splats = nn.ParameterDict({k: nn.Parameter(torch.as_tensor(splats[k])) for k in SPLAT_KEYS})
         self.field = field
         self.sh_degree = sh_degree
+        self.field_dtype = field_dtype
 
     @property
     def num_gaussians(self) -> int:
@@ -71,8 +80,11 @@ class DynamicGaussians(nn.Module):
         out = {k: self.splats[k] for k in SPLAT_KEYS}
         if times is None or self.field is None or not use_field:
             return out
-        deformed = self.field.forward_times(out["means"], out["quats"], out["scales"], times)
-        out.update(means=deformed.means, quats=deformed.quats, scales=deformed.scales)
+        means = out["means"]
+        low = self.field_dtype != means.dtype
+        with torch.autocast(means.device.type, dtype=self.field_dtype, enabled=low):
+            deformed = self.field.forward_times(means, out["quats"], out["scales"], times)
+        out.update({k: getattr(deformed, k).to(means.dtype) for k in ("means", "quats", "scales")})
         return out
 
     def render(

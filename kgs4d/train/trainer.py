@@ -12,7 +12,7 @@ import torch
 
 from kgs4d.data import Frame, Scene, background_color, frame_pixels
 from kgs4d.eval.metrics import psnr
-from kgs4d.train.config import TrainConfig
+from kgs4d.train.config import FIELD_PRECISIONS, TrainConfig
 from kgs4d.train.losses import photometric_loss
 from kgs4d.train.model import DynamicGaussians, RasterizeFn, default_rasterize_fn
 from kgs4d.train.optim import make_field_optimizer, make_splat_optimizers, set_learning_rates
@@ -91,7 +91,8 @@ class Trainer:
             config = _with_embedding_count(config, int(splats["means"].shape[0]))
             self.config = config
             field = self.field_factory(config.method, scene.bounds, config.field_overrides)
-        self.model = DynamicGaussians(splats, field, config.sh_degree).to(self.device)
+        field_dtype = FIELD_PRECISIONS[config.field_precision]
+        self.model = DynamicGaussians(splats, field, config.sh_degree, field_dtype).to(self.device)
         self.scene_scale = scene_scale(scene)
         self._build_optimizers()
         self.strategy = config.strategy

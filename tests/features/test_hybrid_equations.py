@@ -109,3 +109,20 @@ def test_multiscale_branch_depths_configurable():
     torch.testing.assert_close(field.features(means, t)["f_multi"], _by_hand(field, means, t)["f_multi"])
     with pytest.raises(ValueError, match="depths"):
         HybridField(HybridConfig(**{**SMALL_HYBRID, "branch_depths": ()}))
+
+
+def test_shared_time_path_matches_equations_and_gradients():
+    """One time for every Gaussian takes the adapter's broadcast path: same values and gradients as eq. (1)."""
+    field = _field()
+    means, _, _, _ = random_gaussians(6, torch.float64)
+    t = torch.full((6, 1), 0.37, dtype=torch.float64)
+    params = [p for p in field.adapter.parameters()]
+    got = field.features(means, t)["h"]
+    ref = _by_hand(field, means, t)["h"]
+    torch.testing.assert_close(got, ref)
+    weights = torch.randn_like(ref)
+    grads = torch.autograd.grad((got * weights).sum(), params)
+    ref_grads = torch.autograd.grad((ref * weights).sum(), params)
+    for g, r in zip(grads, ref_grads, strict=True):
+        torch.testing.assert_close(g, r)
+    assert all(g.abs().max() > 0 for g in grads)

@@ -1,8 +1,10 @@
 from __future__ import annotations
 
+import pytest
 import torch
 
 from kgs4d.data import init_gaussians
+from kgs4d.features import make_field
 from kgs4d.train import DynamicGaussians
 from tests.train.fake_raster import fake_rasterization
 from tests.train.fakes import TinyField
@@ -46,3 +48,28 @@ def test_coarse_stage_ignores_the_field(tiny_scene):
     torch.testing.assert_close(static, canonical)
     assert not torch.allclose(static, moved)
     assert model.nbytes() > canonical.numel()  # Gaussians + field
+
+
+@pytest.mark.parametrize("method", ["hybrid", "hexplane", "mlp"])
+def test_bfloat16_field_follows_float32_within_its_precision(tiny_scene, method):
+    torch.manual_seed(0)
+    field = make_field(method, bounds=tiny_scene.bounds)
+    with torch.no_grad():
+        for head in (field.head_translation, field.head_scale, field.head_rotation):
+            for p in head.parameters():
+                p.normal_(0, 0.05)
+    splats = init_gaussians(tiny_scene.points, sh_degree=1, opacity=0.5)
+    exact = DynamicGaussians(splats, field, sh_degree=1)
+    low = DynamicGaussians(splats, field, sh_degree=1, field_dtype=torch.bfloat16)
+    times = torch.tensor([0.3])
+    a, b = exact.raw_at(times), low.raw_at(times)
+    for key in ("means", "quats", "scales"):
+        assert b[key].dtype == torch.float32, key
+        offset = (a[key] - splats[key]).abs().max()
+        assert offset > 1e-3, key  # the field moves them: the comparison is not vacuous
+        assert (a[key] - b[key]).abs().max() < 0.05 * offset, key  # bf16 keeps 8 significant bits
+    grads = [torch.autograd.grad(m.raw_at(times)["means"].square().sum(), list(field.parameters()),
+                                 allow_unused=True) for m in (exact, low)]  # fmt: skip
+    flat = [torch.cat([g.flatten() for g in gs if g is not None]) for gs in grads]
+    assert torch.isfinite(flat[1]).all()
+    assert torch.nn.functional.cosine_similarity(flat[0], flat[1], dim=0) > 0.99

@@ -39,3 +39,23 @@ def test_real_field_densifies_resumes_and_exports(tmp_path, tiny_scene, tiny_con
     for t in (0.1, 0.8):
         a, b = gaussians_at(full.model, t), gaussians_at(model, t)
         assert all(torch.equal(a[k], b[k]) for k in a)
+
+
+def test_bfloat16_field_trains_and_loads_back_with_its_precision(tmp_path, tiny_scene, tiny_config):
+    cfg = dataclasses.replace(
+        tiny_config, method="hybrid", field_overrides=SMALL_HYBRID, iterations=10, field_precision="bfloat16"
+    )
+    trainer = Trainer(tiny_scene, cfg, tmp_path / "run", rasterize_fn=fake_rasterization)
+    before = [p.detach().clone() for p in trainer.model.field.parameters()]
+    summary = trainer.train()
+    assert summary["skipped_steps"] == 0
+    after = list(trainer.model.field.parameters())
+    assert all(p.dtype == torch.float32 for p in after)  # autocast: the weights stay float32
+    assert any(not torch.equal(a, b) for a, b in zip(before, after, strict=True))
+    path = save_model(trainer.model, trainer.config, tiny_scene.bounds, tmp_path / "m.kgs4d")
+    model, config, _ = load_model(path)
+    assert config.field_precision == "bfloat16" and model.field_dtype == torch.bfloat16
+    a, b = gaussians_at(trainer.model, 0.4), gaussians_at(model, 0.4)
+    assert all(torch.equal(a[k], b[k]) for k in a)
+    with pytest.raises(ValueError, match="field_precision"):
+        dataclasses.replace(cfg, field_precision="float16")
