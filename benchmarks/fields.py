@@ -1,6 +1,7 @@
 """Benchmark the deformation fields: forward + backward time, peak memory, parameters and bytes, as JSON.
 
     python benchmarks/fields.py --sizes 10000,100000 [--fields hybrid,hexplane] [--device cpu] [--out result.json]
+    python benchmarks/fields.py --sizes 20000 --fields hybrid,hexplane --precisions float32,bfloat16 --threads 1
 
 Each (field, N) runs one deformation of N Gaussians at one time plus the field's regulariser, then backward into the
 field and the Gaussians (as in training). Times: ``--warmup`` untimed calls, then ``--reps`` timed ones (synchronised
@@ -8,7 +9,8 @@ on CUDA); median, quartiles, min and max in milliseconds, and the ratio of the m
 field's median measured in the same process. Peak memory: on CUDA ``torch.cuda.max_memory_allocated`` around the
 timed calls; on CPU the peak resident set of a fresh worker process that runs the same calls, minus that of a worker
 that only builds the inputs. Default sizes: 10k, 100k and 1M on CUDA; 10k and 100k on CPU (1M takes minutes per
-field on a CPU; pass ``--sizes`` to run it).
+field on a CPU; pass ``--sizes`` to run it). ``--precisions float32,bfloat16`` also times each field with its linear
+layers under bfloat16 autocast (``TrainConfig.field_precision``), with the ratio to its float32 median.
 """
 
 from __future__ import annotations
@@ -40,9 +42,11 @@ def _inputs(n: int, device: torch.device, dtype: torch.dtype, seed: int = 0):
     return means, quats.requires_grad_(), scales.requires_grad_()
 
 
-def _step(field, means, quats, scales) -> None:
-    out = field(means, quats, scales, 0.37)
-    loss = out.means.sum() + out.quats.sum() + out.scales.sum() + field.regularization()
+def _step(field, means, quats, scales, precision: str = "float32") -> None:
+    low = precision == "bfloat16"
+    with torch.autocast(means.device.type, dtype=torch.bfloat16, enabled=low):
+        out = field(means, quats, scales, 0.37)
+    loss = out.means.float().sum() + out.quats.float().sum() + out.scales.float().sum() + field.regularization()
     loss.backward()
 
 
@@ -51,12 +55,12 @@ def _sync(device: torch.device) -> None:
         torch.cuda.synchronize(device)
 
 
-def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype) -> dict:
+def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype, precision: str = "float32") -> dict:
     torch.manual_seed(0)
     field = make_field(name).to(device=device, dtype=dtype)
     means, quats, scales = _inputs(n, device, dtype)
     for _ in range(args.warmup):
-        _step(field, means, quats, scales)
+        _step(field, means, quats, scales, precision)
     _sync(device)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
@@ -67,13 +71,14 @@ def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype) -> 
         means.grad = quats.grad = scales.grad = None
         _sync(device)
         start = time.perf_counter()
-        _step(field, means, quats, scales)
+        _step(field, means, quats, scales, precision)
         _sync(device)
         times.append(1e3 * (time.perf_counter() - start))
     q = statistics.quantiles(times, n=4) if len(times) > 1 else [times[0]] * 3
     result = {
         "field": name,
         "n": n,
+        "precision": precision,
         "num_parameters": field.num_parameters,
         "nbytes": field.nbytes,
         "ms_median": statistics.median(times),
@@ -139,6 +144,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--fields", default=",".join(FIELDS), help="comma-separated registry names")
     parser.add_argument("--device", default="cuda" if torch.cuda.is_available() else "cpu")
     parser.add_argument("--dtype", default="float32", choices=["float32", "float64"])
+    parser.add_argument("--precisions", default="float32", help="comma-separated: float32, bfloat16 (autocast)")
     parser.add_argument("--reps", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--threads", type=int, default=0, help="torch threads on CPU (0: torch's default)")
@@ -155,13 +161,20 @@ def main(argv: list[str] | None = None) -> None:
     default_sizes = "10000,100000,1000000" if device.type == "cuda" else "10000,100000"
     sizes = [int(s) for s in (args.sizes or default_sizes).split(",")]
     names = args.fields.split(",")
+    precisions = args.precisions.split(",")
+    unknown = sorted(set(precisions) - {"float32", "bfloat16"})
+    if unknown:
+        parser.error(f"--precisions: unknown {unknown}; known: float32, bfloat16")
     results = []
     for n in sizes:
-        rows = [_time(name, n, args, device, dtype) for name in names]
-        base = next((r["ms_median"] for r in rows if r["field"] == BASELINE), None)
+        rows = [_time(name, n, args, device, dtype, p) for p in precisions for name in names]
         for r in rows:
+            same = {(q["field"], q["precision"]): q["ms_median"] for q in rows}
+            base = same.get((BASELINE, r["precision"]))
             r["ratio_to_" + BASELINE] = r["ms_median"] / base if base else None
-            if device.type == "cpu" and not args.no_memory:
+            full = same.get((r["field"], "float32"))
+            r["ratio_to_float32"] = r["ms_median"] / full if full else None
+            if device.type == "cpu" and not args.no_memory and r["precision"] == "float32":
                 r["peak_mib"] = _cpu_peak_mib(r["field"], n, args)
             print(json.dumps(r), file=sys.stderr)
         results += rows

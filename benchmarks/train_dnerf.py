@@ -46,6 +46,7 @@ def build_config(
     field_overrides: dict | None = None,
     scale: bool = False,
     field_precision: str = "float32",
+    max_gaussians: int | None = None,
 ):
     """The preset with the run's options; ``iterations`` alone cuts the run, with ``scale`` it scales the schedule."""
     from kgs4d.train import preset, scale_schedule
@@ -55,6 +56,8 @@ def build_config(
     )
     if field_overrides:
         config = dataclasses.replace(config, field_overrides={**config.field_overrides, **field_overrides})
+    if max_gaussians is not None:
+        config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, max_gaussians=max_gaussians))
     if iterations is not None and scale:
         config = scale_schedule(config, iterations)
     elif iterations is not None:
@@ -81,7 +84,7 @@ def run(args: argparse.Namespace) -> dict:
     scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
     config = build_config(
         preset_name, args.method, args.iterations, args.device, args.seed, args.field, args.scale_schedule,
-        args.field_precision,
+        args.field_precision, args.max_gaussians,
     )  # fmt: skip
     out = args.out / (args.name or f"{args.scene}_{args.method}_{args.preset}")
     start = time.perf_counter()
@@ -128,6 +131,7 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument(
         "--field-precision", default="float32", choices=("float32", "bfloat16"), help="the field's linear layers"
     )
+    parser.add_argument("--max-gaussians", type=int, default=None, help="override the preset's Gaussian budget")
     parser.add_argument("--name", default=None, help="run folder under --out (default: SCENE_METHOD_PRESET)")
     parser.add_argument("--curve-points", type=int, default=5, help="test scores along training (training time, PSNR)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")

@@ -14,7 +14,13 @@ from kgs4d.strategy import DefaultStrategy
 
 __all__ = [
     "FIELD_PRECISIONS",
-    "LrSchedule", "OptimConfig", "StrategyConfig", "TrainConfig", "config_from_dict", "config_to_dict"]
+    "LrSchedule",
+    "OptimConfig",
+    "StrategyConfig",
+    "TrainConfig",
+    "config_from_dict",
+    "config_to_dict",
+]
 
 FIELD_PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
 """Accepted :attr:`TrainConfig.field_precision` names and the dtype the field's linear layers compute in."""

@@ -36,6 +36,8 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     assert cfg.iterations == 3 and cfg.optim == full.optim and cfg.strategy == full.strategy
     scaled = bench.build_config("dnerf-cpu", "tiny", 1000, "cpu", 0, None, scale=True)
     assert scaled.coarse_iterations == 150 and scaled.strategy.refine_stop_iter == 750
+    options = bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0, field_precision="bfloat16", max_gaussians=7)
+    assert options.field_precision == "bfloat16" and options.strategy.max_gaussians == 7
     root = make_builtin_scene(tmp_path / "s", BuiltinSceneConfig(resolution=16, n_train=3, n_val=1, n_test=1,
                                                                  supersample=1))  # fmt: skip
     scene = load_dnerf(root)
@@ -116,3 +118,17 @@ def test_field_motion_fit_learns_a_saved_models_motion(tmp_path, capsys):
     static = save_model(static_model, TrainConfig(method="static"), bounds, tmp_path / "s.kgs4d")
     with pytest.raises(SystemExit, match="no deformation field"):
         bench.main([str(static), "hexplane"])
+
+
+def test_fields_benchmark_times_both_precisions_with_ratios(tmp_path):
+    bench = _module("fields")
+    out = tmp_path / "fields.json"
+    bench.main(["--sizes", "64", "--fields", "hexplane,mlp", "--precisions", "float32,bfloat16", "--reps", "2",
+                "--warmup", "0", "--threads", "1", "--no-memory", "--out", str(out)])  # fmt: skip
+    rows = {(r["field"], r["precision"]): r for r in json.loads(out.read_text())["results"]}
+    assert set(rows) == {(f, p) for f in ("hexplane", "mlp") for p in ("float32", "bfloat16")}
+    assert rows[("mlp", "float32")]["ratio_to_float32"] == 1.0
+    assert rows[("hexplane", "bfloat16")]["ratio_to_hexplane"] == 1.0
+    assert all(r["ms_median"] > 0 for r in rows.values())
+    with pytest.raises(SystemExit):
+        bench.main(["--sizes", "8", "--precisions", "float16"])
