@@ -81,7 +81,7 @@ class DynamicGaussians(nn.Module):
         if times is None or self.field is None or not use_field:
             return out
         means = out["means"]
-        low = self.field_dtype != means.dtype
+        low = self.field_dtype.itemsize < 4  # autocast takes only half-precision dtypes
         with torch.autocast(means.device.type, dtype=self.field_dtype, enabled=low):
             deformed = self.field.forward_times(means, out["quats"], out["scales"], times)
         out.update({k: getattr(deformed, k).to(means.dtype) for k in ("means", "quats", "scales")})

@@ -73,3 +73,13 @@ def test_bfloat16_field_follows_float32_within_its_precision(tiny_scene, method)
     flat = [torch.cat([g.flatten() for g in gs if g is not None]) for gs in grads]
     assert torch.isfinite(flat[1]).all()
     assert torch.nn.functional.cosine_similarity(flat[0], flat[1], dim=0) > 0.99
+
+
+def test_float64_model_evaluates_its_field_in_float64(tiny_scene):
+    model = _model(tiny_scene).double()
+    times = torch.tensor([0.6], dtype=torch.float64)
+    raw = model.raw_at(times)
+    s = model.splats
+    ref = model.field.forward_times(s["means"], s["quats"], s["scales"], times)
+    assert raw["means"].dtype == torch.float64
+    torch.testing.assert_close(raw["means"], ref.means, rtol=0, atol=0)
