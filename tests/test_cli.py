@@ -60,6 +60,8 @@ def test_bad_input_gives_clear_errors(tmp_path, dataset, fakes, capsys):
     assert "does not exist" in capsys.readouterr().err
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--batch-size", "0"]) == 2
     assert "batch_size" in capsys.readouterr().err
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--field-precision", "float16"]) == 2
+    assert "field_precision must be one of" in capsys.readouterr().err
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--method", "nope"]) == 2
     assert "unknown method 'nope'" in capsys.readouterr().err
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r2"), "--resume"]) == 2
