@@ -30,6 +30,7 @@ import torch
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from kgs4d.features import FIELDS, make_field  # noqa: E402
+from kgs4d.train.config import FIELD_PRECISIONS  # noqa: E402
 
 BASELINE = "hexplane"
 
@@ -43,8 +44,8 @@ def _inputs(n: int, device: torch.device, dtype: torch.dtype, seed: int = 0):
 
 
 def _step(field, means, quats, scales, precision: str = "float32") -> None:
-    low = precision == "bfloat16"
-    with torch.autocast(means.device.type, dtype=torch.bfloat16, enabled=low):
+    low = FIELD_PRECISIONS[precision].itemsize < 4  # as DynamicGaussians.raw_at
+    with torch.autocast(means.device.type, dtype=FIELD_PRECISIONS[precision], enabled=low):
         out = field(means, quats, scales, 0.37)
     loss = out.means.float().sum() + out.quats.float().sum() + out.scales.float().sum() + field.regularization()
     loss.backward()
@@ -162,14 +163,14 @@ def main(argv: list[str] | None = None) -> None:
     sizes = [int(s) for s in (args.sizes or default_sizes).split(",")]
     names = args.fields.split(",")
     precisions = args.precisions.split(",")
-    unknown = sorted(set(precisions) - {"float32", "bfloat16"})
+    unknown = sorted(set(precisions) - set(FIELD_PRECISIONS))
     if unknown:
-        parser.error(f"--precisions: unknown {unknown}; known: float32, bfloat16")
+        parser.error(f"--precisions: unknown {unknown}; known: {sorted(FIELD_PRECISIONS)}")
     results = []
     for n in sizes:
         rows = [_time(name, n, args, device, dtype, p) for p in precisions for name in names]
+        same = {(q["field"], q["precision"]): q["ms_median"] for q in rows}
         for r in rows:
-            same = {(q["field"], q["precision"]): q["ms_median"] for q in rows}
             base = same.get((BASELINE, r["precision"]))
             r["ratio_to_" + BASELINE] = r["ms_median"] / base if base else None
             full = same.get((r["field"], "float32"))

@@ -116,7 +116,7 @@ def test_shared_time_path_matches_equations_and_gradients():
     field = _field()
     means, _, _, _ = random_gaussians(6, torch.float64)
     t = torch.full((6, 1), 0.37, dtype=torch.float64)
-    params = [p for p in field.adapter.parameters()]
+    params = list(field.adapter.parameters())
     got = field.features(means, t)["h"]
     ref = _by_hand(field, means, t)["h"]
     torch.testing.assert_close(got, ref)
