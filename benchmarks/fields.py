@@ -10,7 +10,9 @@ field's median measured in the same process. Peak memory: on CUDA ``torch.cuda.m
 timed calls; on CPU the peak resident set of a fresh worker process that runs the same calls, minus that of a worker
 that only builds the inputs. Default sizes: 10k, 100k and 1M on CUDA; 10k and 100k on CPU (1M takes minutes per
 field on a CPU; pass ``--sizes`` to run it). ``--precisions float32,bfloat16`` also times each field with its linear
-layers under bfloat16 autocast (``TrainConfig.field_precision``), with the ratio to its float32 median.
+layers under bfloat16 autocast (``TrainConfig.field_precision``), with the ratio to its float32 median (peak memory
+is measured for float32 only). ``--mixed-times`` gives one Gaussian another time, so fields cannot take the path
+for one shared time (the hybrid adapter's broadcast, docs/features.md).
 """
 
 from __future__ import annotations
@@ -43,10 +45,13 @@ def _inputs(n: int, device: torch.device, dtype: torch.dtype, seed: int = 0):
     return means, quats.requires_grad_(), scales.requires_grad_()
 
 
-def _step(field, means, quats, scales, precision: str = "float32") -> None:
+def _step(field, means, quats, scales, precision: str = "float32", mixed_times: bool = False) -> None:
+    t = torch.full_like(means[:, :1], 0.37).detach()
+    if mixed_times:
+        t[-1] = 0.38
     low = FIELD_PRECISIONS[precision].itemsize < 4  # as DynamicGaussians.raw_at
     with torch.autocast(means.device.type, dtype=FIELD_PRECISIONS[precision], enabled=low):
-        out = field(means, quats, scales, 0.37)
+        out = field.deform(means, quats, scales, t)
     loss = out.means.float().sum() + out.quats.float().sum() + out.scales.float().sum() + field.regularization()
     loss.backward()
 
@@ -61,7 +66,7 @@ def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype, pre
     field = make_field(name).to(device=device, dtype=dtype)
     means, quats, scales = _inputs(n, device, dtype)
     for _ in range(args.warmup):
-        _step(field, means, quats, scales, precision)
+        _step(field, means, quats, scales, precision, args.mixed_times)
     _sync(device)
     if device.type == "cuda":
         torch.cuda.reset_peak_memory_stats(device)
@@ -72,7 +77,7 @@ def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype, pre
         means.grad = quats.grad = scales.grad = None
         _sync(device)
         start = time.perf_counter()
-        _step(field, means, quats, scales, precision)
+        _step(field, means, quats, scales, precision, args.mixed_times)
         _sync(device)
         times.append(1e3 * (time.perf_counter() - start))
     q = statistics.quantiles(times, n=4) if len(times) > 1 else [times[0]] * 3
@@ -80,6 +85,7 @@ def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype, pre
         "field": name,
         "n": n,
         "precision": precision,
+        "mixed_times": args.mixed_times,
         "num_parameters": field.num_parameters,
         "nbytes": field.nbytes,
         "ms_median": statistics.median(times),
@@ -149,6 +155,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--reps", type=int, default=10)
     parser.add_argument("--warmup", type=int, default=2)
     parser.add_argument("--threads", type=int, default=0, help="torch threads on CPU (0: torch's default)")
+    parser.add_argument("--mixed-times", action="store_true", help="one Gaussian at another time (no shared path)")
     parser.add_argument("--no-memory", action="store_true", help="skip the CPU peak-memory worker processes")
     parser.add_argument("--out", default=None, help="write the JSON here (default: stdout)")
     parser.add_argument("--worker", nargs=2, default=None, help=argparse.SUPPRESS)

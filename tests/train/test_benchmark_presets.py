@@ -129,6 +129,9 @@ def test_fields_benchmark_times_both_precisions_with_ratios(tmp_path):
     assert set(rows) == {(f, p) for f in ("hexplane", "mlp") for p in ("float32", "bfloat16")}
     assert rows[("mlp", "float32")]["ratio_to_float32"] == 1.0
     assert rows[("hexplane", "bfloat16")]["ratio_to_hexplane"] == 1.0
-    assert all(r["ms_median"] > 0 for r in rows.values())
+    assert all(r["ms_median"] > 0 and not r["mixed_times"] for r in rows.values())
+    bench.main(["--sizes", "16", "--fields", "hybrid", "--reps", "1", "--warmup", "0", "--no-memory", "--mixed-times",
+                "--out", str(out)])  # fmt: skip
+    assert json.loads(out.read_text())["results"][0]["mixed_times"] is True
     with pytest.raises(SystemExit):
         bench.main(["--sizes", "8", "--precisions", "float16"])
