@@ -46,8 +46,9 @@ def test_train_eval_render_export_end_to_end(tmp_path, dataset, fakes, capsys):
                  "--frames", "3"]) == 0  # fmt: skip
     assert len(list(out.glob("orbit_*.png"))) == 3 and (out / "orbit.gif").is_file()
     assert main(["render", "--model", str(run / "model.kgs4d"), "--data", str(dataset), "--out", str(out),
-                 "--path", "test", "--time", "0.5"]) == 0  # fmt: skip
+                 "--path", "test", "--time", "0.5", "--mp4"]) == 0  # fmt: skip
     assert len(list(out.glob("test_*.png"))) == 2
+    assert (out / "test.mp4").read_bytes()[4:8] == b"ftyp"  # imageio-ffmpeg comes with the dev extra
     ply = tmp_path / "g.ply"
     assert main(["export", "--model", str(run / "model.kgs4d"), "--out", str(ply), "--time", "0.3"]) == 0
     assert ply.read_bytes().startswith(b"ply\n")
