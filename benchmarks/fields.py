@@ -33,6 +33,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from kgs4d.features import FIELDS, make_field  # noqa: E402
 from kgs4d.train.config import FIELD_PRECISIONS  # noqa: E402
+from kgs4d.train.model import field_autocast  # noqa: E402
 
 BASELINE = "hexplane"
 
@@ -49,8 +50,7 @@ def _step(field, means, quats, scales, precision: str = "float32", mixed_times: 
     t = torch.full_like(means[:, :1], 0.37).detach()
     if mixed_times:
         t[-1] = 0.38
-    low = FIELD_PRECISIONS[precision].itemsize < 4  # as DynamicGaussians.raw_at
-    with torch.autocast(means.device.type, dtype=FIELD_PRECISIONS[precision], enabled=low):
+    with field_autocast(means.device.type, FIELD_PRECISIONS[precision]):
         out = field.deform(means, quats, scales, t)
     loss = out.means.float().sum() + out.quats.float().sum() + out.scales.float().sum() + field.regularization()
     loss.backward()

@@ -13,13 +13,23 @@ from torch import nn
 from kgs4d.features.base import DeformationField
 from kgs4d.gaussians import activate
 
-__all__ = ["SPLAT_KEYS", "DynamicGaussians", "RasterizeFn", "default_rasterize_fn"]
+__all__ = ["SPLAT_KEYS", "DynamicGaussians", "RasterizeFn", "default_rasterize_fn", "field_autocast"]
 
 SPLAT_KEYS = ("means", "quats", "scales", "opacities", "sh0", "shN")
 """Keys of the raw parameters in ``splats`` (see :mod:`kgs4d.gaussians`)."""
 
 RasterizeFn = Callable[..., tuple[torch.Tensor, torch.Tensor, dict[str, Any]]]
 """A callable with the signature of :func:`kgs4d.rasterize.rasterization` (gsplat's ``rasterization``)."""
+
+
+def field_autocast(device_type: str, dtype: torch.dtype) -> torch.autocast:
+    """The context a field runs in at precision ``dtype``: autocast for half-precision dtypes, else a no-op.
+
+    Args:
+        device_type: ``"cpu"`` or ``"cuda"``.
+        dtype: the field's precision (a value of ``TrainConfig``'s ``FIELD_PRECISIONS``).
+    """
+    return torch.autocast(device_type, dtype=dtype, enabled=dtype.itemsize < 4)  # autocast takes only half dtypes
 
 
 def default_rasterize_fn() -> RasterizeFn:
@@ -81,8 +91,7 @@ class DynamicGaussians(nn.Module):
         if times is None or self.field is None or not use_field:
             return out
         means = out["means"]
-        low = self.field_dtype.itemsize < 4  # autocast takes only half-precision dtypes
-        with torch.autocast(means.device.type, dtype=self.field_dtype, enabled=low):
+        with field_autocast(means.device.type, self.field_dtype):
             deformed = self.field.forward_times(means, out["quats"], out["scales"], times)
         out.update({k: getattr(deformed, k).to(means.dtype) for k in ("means", "quats", "scales")})
         return out
