@@ -47,9 +47,13 @@ def build_config(
     scale: bool = False,
     field_precision: str = "float32",
     max_gaussians: int | None = None,
+    grid_lr: float | None = None,
 ):
-    """The preset with the run's options; ``iterations`` alone cuts the run, with ``scale`` it scales the schedule."""
-    from kgs4d.train import preset, scale_schedule
+    """The preset with the run's options; ``iterations`` alone cuts the run, with ``scale`` it scales the schedule.
+
+    ``grid_lr`` sets the initial rate of the field's planes, and scales their final rate by the same factor.
+    """
+    from kgs4d.train import LrSchedule, preset, scale_schedule
 
     config = dataclasses.replace(
         preset(preset_name), method=method, device=device, seed=seed, field_precision=field_precision
@@ -58,6 +62,11 @@ def build_config(
         config = dataclasses.replace(config, field_overrides={**config.field_overrides, **field_overrides})
     if max_gaussians is not None:
         config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, max_gaussians=max_gaussians))
+    if grid_lr is not None:
+        grid = config.optim.grid or config.optim.field
+        factor = grid_lr / grid.init
+        scaled = LrSchedule(grid_lr, grid.final * factor if grid.final is not None else None)
+        config = dataclasses.replace(config, optim=dataclasses.replace(config.optim, grid=scaled))
     if iterations is not None and scale:
         config = scale_schedule(config, iterations)
     elif iterations is not None:
@@ -84,7 +93,7 @@ def run(args: argparse.Namespace) -> dict:
     scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
     config = build_config(
         preset_name, args.method, args.iterations, args.device, args.seed, args.field, args.scale_schedule,
-        args.field_precision, args.max_gaussians,
+        args.field_precision, args.max_gaussians, args.grid_lr,
     )  # fmt: skip
     out = args.out / (args.name or f"{args.scene}_{args.method}_{args.preset}")
     start = time.perf_counter()
@@ -132,6 +141,9 @@ def main(argv: list[str] | None = None) -> int:
         "--field-precision", default="float32", choices=("float32", "bfloat16"), help="the field's linear layers"
     )
     parser.add_argument("--max-gaussians", type=int, default=None, help="override the preset's Gaussian budget")
+    parser.add_argument(
+        "--grid-lr", type=float, default=None, help="initial rate of the field's planes (final rate scaled alike)"
+    )
     parser.add_argument("--name", default=None, help="run folder under --out (default: SCENE_METHOD_PRESET)")
     parser.add_argument("--curve-points", type=int, default=5, help="test scores along training (training time, PSNR)")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")

@@ -38,6 +38,8 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     assert scaled.coarse_iterations == 150 and scaled.strategy.refine_stop_iter == 750
     options = bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0, field_precision="bfloat16", max_gaussians=7)
     assert options.field_precision == "bfloat16" and options.strategy.max_gaussians == 7
+    fast_grid = bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0, grid_lr=3e-2).optim.grid
+    assert fast_grid.init == pytest.approx(3e-2) and fast_grid.final == pytest.approx(3e-3)
     root = make_builtin_scene(tmp_path / "s", BuiltinSceneConfig(resolution=16, n_train=3, n_val=1, n_test=1,
                                                                  supersample=1))  # fmt: skip
     scene = load_dnerf(root)
