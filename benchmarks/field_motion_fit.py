@@ -16,6 +16,7 @@ methods too.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import importlib.util
 import json
 import statistics
@@ -79,6 +80,8 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--steps", type=int, default=600)
     parser.add_argument("--times", type=int, default=50)
     parser.add_argument("--optim", default="fast", help="optimiser preset (the CPU presets use 'fast')")
+    parser.add_argument("--field-lr", type=float, default=None, help="initial rate of the networks (decay kept)")
+    parser.add_argument("--grid-lr", type=float, default=None, help="initial rate of the planes (decay kept)")
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--threads", type=int, default=None)
     args = parser.parse_args(argv)
@@ -91,6 +94,11 @@ def main(argv: list[str] | None = None) -> int:
     targets = translation_targets(model, times)
     means, quats, scales = (model.splats[k].detach() for k in ("means", "quats", "scales"))
     print(f"{args.model}: {means.shape[0]} Gaussians, RMS translation {targets.square().sum(-1).mean().sqrt():.4f}")
+    optim = optim_preset(args.optim)
+    if args.field_lr is not None:
+        optim = dataclasses.replace(optim, field=optim.field.with_init(args.field_lr))
+    if args.grid_lr is not None:
+        optim = dataclasses.replace(optim, grid=(optim.grid or optim.field).with_init(args.grid_lr))
     checkpoints = sorted({s for s in (100, 300, 1000, args.steps) if s <= args.steps})
     parse_variant = _parse_variant()
     rows = []
@@ -99,7 +107,7 @@ def main(argv: list[str] | None = None) -> int:
         torch.manual_seed(args.seed)
         field = default_field_factory(method, bounds, overrides)
         errors, step_s = fit_motion(
-            field, means, quats, scales, times, targets, optim_preset(args.optim), args.steps, checkpoints, args.seed
+            field, means, quats, scales, times, targets, optim, args.steps, checkpoints, args.seed
         )
         rows.append({"variant": spec, "errors": errors, "ms_per_step": 1000 * step_s})
         print(json.dumps(rows[-1]), flush=True)

@@ -53,7 +53,7 @@ def build_config(
 
     ``grid_lr`` sets the initial rate of the field's planes, and scales their final rate by the same factor.
     """
-    from kgs4d.train import LrSchedule, preset, scale_schedule
+    from kgs4d.train import preset, scale_schedule
 
     config = dataclasses.replace(
         preset(preset_name), method=method, device=device, seed=seed, field_precision=field_precision
@@ -63,10 +63,8 @@ def build_config(
     if max_gaussians is not None:
         config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, max_gaussians=max_gaussians))
     if grid_lr is not None:
-        grid = config.optim.grid or config.optim.field
-        factor = grid_lr / grid.init
-        scaled = LrSchedule(grid_lr, grid.final * factor if grid.final is not None else None)
-        config = dataclasses.replace(config, optim=dataclasses.replace(config.optim, grid=scaled))
+        grid = (config.optim.grid or config.optim.field).with_init(grid_lr)
+        config = dataclasses.replace(config, optim=dataclasses.replace(config.optim, grid=grid))
     if iterations is not None and scale:
         config = scale_schedule(config, iterations)
     elif iterations is not None:

@@ -47,6 +47,10 @@ class LrSchedule:
         s = min(max(fraction, 0.0), 1.0)
         return math.exp(math.log(self.init) * (1.0 - s) + math.log(final) * s)
 
+    def with_init(self, init: float) -> LrSchedule:
+        """The same decay from another initial rate: the final rate is scaled by the same factor."""
+        return LrSchedule(init, None if self.final is None else self.final * init / self.init)
+
 
 @dataclass(frozen=True)
 class OptimConfig:

@@ -116,6 +116,10 @@ def test_field_motion_fit_learns_a_saved_models_motion(tmp_path, capsys):
     row = json.loads(next(line for line in out.splitlines() if line.startswith("{")))
     start_rms = float(out.split("RMS translation ")[1].split()[0])
     assert row["errors"][-1][0] == 300 and row["errors"][-1][1] < 0.5 * start_rms
+    frozen = ["--steps", "100", "--times", "5", "--threads", "1", "--field-lr", "1e-12", "--grid-lr", "1e-12"]
+    assert bench.main([str(path), spec, *frozen]) == 0
+    frozen_row = json.loads(next(line for line in capsys.readouterr().out.splitlines() if line.startswith("{")))
+    assert frozen_row["errors"][-1][1] > 0.99 * start_rms
     static_model = DynamicGaussians(splats, default_field_factory("static", bounds, {}), 0)
     static = save_model(static_model, TrainConfig(method="static"), bounds, tmp_path / "s.kgs4d")
     with pytest.raises(SystemExit, match="no deformation field"):

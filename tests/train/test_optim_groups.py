@@ -20,3 +20,10 @@ def test_hexplane_grids_get_the_grid_learning_rate(method):
 
 def test_mlp_field_has_no_grid_group():
     assert field_param_groups(make_field("mlp"))["grid"] == []
+
+
+def test_with_init_keeps_the_decay_ratio():
+    moved = LrSchedule(1e-2, 1e-3).with_init(3e-2)
+    assert moved.init == pytest.approx(3e-2) and moved.final == pytest.approx(3e-3)
+    assert moved.at(0.5) == pytest.approx(3 * LrSchedule(1e-2, 1e-3).at(0.5))
+    assert LrSchedule(1e-3).with_init(2e-3) == LrSchedule(2e-3)
