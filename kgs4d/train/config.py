@@ -48,7 +48,13 @@ class LrSchedule:
         return math.exp(math.log(self.init) * (1.0 - s) + math.log(final) * s)
 
     def with_init(self, init: float) -> LrSchedule:
-        """The same decay from another initial rate: the final rate is scaled by the same factor."""
+        """The same decay from another initial rate: the final rate is scaled by the same factor.
+
+        Raises:
+            ValueError: ``init`` is not a positive number.
+        """
+        if not init > 0:
+            raise ValueError(f"LrSchedule.with_init: the learning rate must be > 0, got {init}")
         return LrSchedule(init, None if self.final is None else self.final * init / self.init)
 
 
@@ -165,9 +171,9 @@ def _check_config(c: TrainConfig) -> None:
         problems.append(f"field_precision must be one of {sorted(FIELD_PRECISIONS)}, got {c.field_precision!r}")
     if c.log_every < 1 or c.checkpoint_every < 0:
         problems.append("log_every must be >= 1 and checkpoint_every >= 0")
-    for name in ("means", "quats", "scales", "opacities", "sh0", "shN", "field"):
+    for name in ("means", "quats", "scales", "opacities", "sh0", "shN", "field", "grid"):
         lr = getattr(c.optim, name)
-        if lr.init <= 0 or (lr.final is not None and lr.final <= 0):
+        if lr is not None and (lr.init <= 0 or (lr.final is not None and lr.final <= 0)):
             problems.append(f"optim.{name} learning rates must be > 0, got {lr}")
     if problems:
         raise ValueError("invalid TrainConfig: " + "; ".join(problems))

@@ -27,3 +27,5 @@ def test_with_init_keeps_the_decay_ratio():
     assert moved.init == pytest.approx(3e-2) and moved.final == pytest.approx(3e-3)
     assert moved.at(0.5) == pytest.approx(3 * LrSchedule(1e-2, 1e-3).at(0.5))
     assert LrSchedule(1e-3).with_init(2e-3) == LrSchedule(2e-3)
+    with pytest.raises(ValueError, match="must be > 0, got 0.0"):
+        LrSchedule(1e-3).with_init(0.0)

@@ -6,7 +6,7 @@ import io
 import pytest
 import torch
 
-from kgs4d.train import CheckpointError, TrainConfig, Trainer, atomic_save, preset
+from kgs4d.train import CheckpointError, LrSchedule, OptimConfig, TrainConfig, Trainer, atomic_save, preset
 from tests.train.fake_raster import fake_rasterization
 
 
@@ -139,6 +139,8 @@ def test_invalid_configs_and_presets():
         TrainConfig(iterations=10, coarse_iterations=20)
     with pytest.raises(ValueError, match="batch_size"):
         TrainConfig(batch_size=0)
+    with pytest.raises(ValueError, match=r"optim.grid learning rates must be > 0"):
+        TrainConfig(optim=OptimConfig(grid=LrSchedule(-1e-2)))
     with pytest.raises(ValueError, match="unknown preset 'nope'"):
         preset("nope")
     with pytest.raises(ValueError, match="unknown TrainConfig option"):
