@@ -98,7 +98,7 @@ def main(argv: list[str] | None = None) -> int:
     if args.field_lr is not None:
         optim = dataclasses.replace(optim, field=optim.field.with_init(args.field_lr))
     if args.grid_lr is not None:
-        optim = dataclasses.replace(optim, grid=(optim.grid or optim.field).with_init(args.grid_lr))
+        optim = dataclasses.replace(optim, grid=optim.grid_schedule.with_init(args.grid_lr))
     checkpoints = sorted({s for s in (100, 300, 1000, args.steps) if s <= args.steps})
     parse_variant = _parse_variant()
     rows = []

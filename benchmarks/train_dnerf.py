@@ -63,7 +63,7 @@ def build_config(
     if max_gaussians is not None:
         config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, max_gaussians=max_gaussians))
     if grid_lr is not None:
-        grid = (config.optim.grid or config.optim.field).with_init(grid_lr)
+        grid = config.optim.grid_schedule.with_init(grid_lr)
         config = dataclasses.replace(config, optim=dataclasses.replace(config.optim, grid=grid))
     if iterations is not None and scale:
         config = scale_schedule(config, iterations)

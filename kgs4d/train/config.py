@@ -89,6 +89,11 @@ class OptimConfig:
     eps: float = 1e-15
     field_grad_clip: float = 1.0
 
+    @property
+    def grid_schedule(self) -> LrSchedule:
+        """The schedule of the field's planes: ``grid``, or ``field`` when ``grid`` is None."""
+        return self.grid or self.field
+
 
 @dataclass(frozen=True)
 class TrainConfig:

@@ -54,7 +54,7 @@ def make_field_optimizer(field: DeformationField | None, optim: OptimConfig) -> 
     """Adam over the field with a ``deformation`` and a ``grid`` group, or ``None`` for a field without weights."""
     if field is None or field.num_parameters == 0:
         return None
-    grid = optim.grid or optim.field
+    grid = optim.grid_schedule
     groups = [
         {"params": params, "lr": (grid if name == "grid" else optim.field).at(0.0), "name": name}
         for name, params in field_param_groups(field).items()
@@ -91,5 +91,5 @@ def set_learning_rates(
 def set_field_learning_rates(field_optimizer: torch.optim.Optimizer, optim: OptimConfig, fraction: float) -> None:
     """Set the rates of the field's ``deformation`` and ``grid`` groups at ``fraction`` in [0, 1] of their decay."""
     for group in field_optimizer.param_groups:
-        sched = (optim.grid or optim.field) if group.get("name") == "grid" else optim.field
+        sched = optim.grid_schedule if group.get("name") == "grid" else optim.field
         group["lr"] = sched.at(fraction)

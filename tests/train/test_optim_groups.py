@@ -29,3 +29,8 @@ def test_with_init_keeps_the_decay_ratio():
     assert LrSchedule(1e-3).with_init(2e-3) == LrSchedule(2e-3)
     with pytest.raises(ValueError, match="must be > 0, got 0.0"):
         LrSchedule(1e-3).with_init(0.0)
+
+
+def test_grid_schedule_falls_back_to_the_field_rate():
+    assert OptimConfig(field=LrSchedule(1e-3)).grid_schedule == LrSchedule(1e-3)
+    assert OptimConfig(grid=LrSchedule(1e-2, 1e-3)).grid_schedule == LrSchedule(1e-2, 1e-3)
