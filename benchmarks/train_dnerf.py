@@ -48,10 +48,12 @@ def build_config(
     field_precision: str = "float32",
     max_gaussians: int | None = None,
     grid_lr: float | None = None,
+    field_lr: float | None = None,
 ):
     """The preset with the run's options; ``iterations`` alone cuts the run, with ``scale`` it scales the schedule.
 
-    ``grid_lr`` sets the initial rate of the field's planes, and scales their final rate by the same factor.
+    ``grid_lr`` sets the initial rate of the field's planes, and ``field_lr`` that of its networks; each scales its
+    final rate by the same factor.
     """
     from kgs4d.train import preset, scale_schedule
 
@@ -65,6 +67,10 @@ def build_config(
     if grid_lr is not None:
         grid = config.optim.grid_schedule.with_init(grid_lr)
         config = dataclasses.replace(config, optim=dataclasses.replace(config.optim, grid=grid))
+    if field_lr is not None:
+        optim = config.optim
+        optim = dataclasses.replace(optim, grid=optim.grid_schedule, field=optim.field.with_init(field_lr))
+        config = dataclasses.replace(config, optim=optim)
     if iterations is not None and scale:
         config = scale_schedule(config, iterations)
     elif iterations is not None:
@@ -91,7 +97,7 @@ def run(args: argparse.Namespace) -> dict:
     scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
     config = build_config(
         preset_name, args.method, args.iterations, args.device, args.seed, args.field, args.scale_schedule,
-        args.field_precision, args.max_gaussians, args.grid_lr,
+        args.field_precision, args.max_gaussians, args.grid_lr, args.field_lr,
     )  # fmt: skip
     out = args.out / (args.name or f"{args.scene}_{args.method}_{args.preset}")
     start = time.perf_counter()
@@ -141,6 +147,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--max-gaussians", type=int, default=None, help="override the preset's Gaussian budget")
     parser.add_argument(
         "--grid-lr", type=float, default=None, help="initial rate of the field's planes (final rate scaled alike)"
+    )
+    parser.add_argument(
+        "--field-lr", type=float, default=None, help="initial rate of the field's networks (final rate scaled alike)"
     )
     parser.add_argument("--name", default=None, help="run folder under --out (default: SCENE_METHOD_PRESET)")
     parser.add_argument("--curve-points", type=int, default=5, help="test scores along training (training time, PSNR)")

@@ -8,7 +8,7 @@ import pytest
 import torch
 
 from kgs4d.data import BuiltinSceneConfig, load_dnerf, make_builtin_scene
-from kgs4d.train import Trainer
+from kgs4d.train import OptimConfig, Trainer
 from tests.train.fake_raster import fake_rasterization
 from tests.train.fakes import fake_field_factory
 
@@ -40,6 +40,11 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     assert options.field_precision == "bfloat16" and options.strategy.max_gaussians == 7
     fast_grid = bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0, grid_lr=3e-2).optim.grid
     assert fast_grid.init == pytest.approx(3e-2) and fast_grid.final == pytest.approx(3e-3)
+    slow_net = bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0, field_lr=1e-3).optim
+    assert slow_net.field.init == pytest.approx(1e-3) and slow_net.field.final == pytest.approx(1e-4)
+    assert slow_net.grid == bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0).optim.grid
+    paper_net = bench.build_config("dnerf", "tiny", None, "cpu", 0, field_lr=1e-3).optim
+    assert paper_net.grid == OptimConfig().field and paper_net.field.init == pytest.approx(1e-3)
     root = make_builtin_scene(tmp_path / "s", BuiltinSceneConfig(resolution=16, n_train=3, n_val=1, n_test=1,
                                                                  supersample=1))  # fmt: skip
     scene = load_dnerf(root)
