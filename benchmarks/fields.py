@@ -13,6 +13,12 @@ field on a CPU; pass ``--sizes`` to run it). ``--precisions float32,bfloat16`` a
 layers under bfloat16 autocast (``TrainConfig.field_precision``), with the ratio to its float32 median (peak memory
 is measured for float32 only). ``--mixed-times`` gives one Gaussian another time, so fields cannot take the path
 for one shared time (the hybrid adapter's broadcast, docs/features.md).
+
+The floor: ``matmul_gflop`` counts the matrix products of one step, forward and backward, with
+``torch.utils.flop_counter`` (it does not count grid sampling or elementwise work). ``matmul_floor_ms`` is that
+count at ``machine.peak_matmul_gflops``, the rate of a square product of side ``--peak-size`` (2048) measured in
+the same process, and ``matmul_gflops`` is the count over the field's median time: how close the whole step runs
+to the arithmetic of its linear layers.
 """
 
 from __future__ import annotations
@@ -28,6 +34,7 @@ import time
 from pathlib import Path
 
 import torch
+from torch.utils.flop_counter import FlopCounterMode
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
@@ -56,6 +63,29 @@ def _step(field, means, quats, scales, precision: str = "float32", mixed_times: 
     loss.backward()
 
 
+def _matmul_gflop(field, means, quats, scales, mixed_times: bool) -> float:
+    """GFLOP of the matrix products in one float32 step, forward and backward."""
+    with FlopCounterMode(display=False) as counter:
+        _step(field, means, quats, scales, mixed_times=mixed_times)
+    field.zero_grad(set_to_none=True)
+    means.grad = quats.grad = scales.grad = None
+    return counter.get_total_flops() / 1e9
+
+
+def _peak_matmul_gflops(device: torch.device, dtype: torch.dtype, size: int = 2048, reps: int = 5) -> float:
+    """The rate of a ``size``^3 matrix product on ``device``: median of ``reps`` after one warm-up."""
+    a = torch.randn(size, size, device=device, dtype=dtype)
+    b = torch.randn(size, size, device=device, dtype=dtype)
+    times = []
+    for _ in range(reps + 1):
+        _sync(device)
+        start = time.perf_counter()
+        a @ b
+        _sync(device)
+        times.append(time.perf_counter() - start)
+    return 2 * size**3 / statistics.median(times[1:]) / 1e9
+
+
 def _sync(device: torch.device) -> None:
     if device.type == "cuda":
         torch.cuda.synchronize(device)
@@ -65,6 +95,7 @@ def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype, pre
     torch.manual_seed(0)
     field = make_field(name).to(device=device, dtype=dtype)
     means, quats, scales = _inputs(n, device, dtype)
+    gflop = _matmul_gflop(field, means, quats, scales, args.mixed_times)
     for _ in range(args.warmup):
         _step(field, means, quats, scales, precision, args.mixed_times)
     _sync(device)
@@ -93,6 +124,8 @@ def _time(name: str, n: int, args, device: torch.device, dtype: torch.dtype, pre
         "ms_q3": q[2],
         "ms_min": min(times),
         "ms_max": max(times),
+        "matmul_gflop": gflop,
+        "matmul_gflops": gflop / statistics.median(times) * 1e3,
     }
     if device.type == "cuda":
         result["peak_mib"] = (torch.cuda.max_memory_allocated(device) - base) / 2**20
@@ -131,7 +164,7 @@ def _cpu_peak_mib(name: str, n: int, args) -> float:
     return (run(name) - run("-")) / 1024
 
 
-def _machine(device: torch.device) -> dict:
+def _machine(device: torch.device, dtype: torch.dtype, peak_size: int) -> dict:
     info = {
         "platform": platform.platform(),
         "processor": platform.processor() or platform.machine(),
@@ -142,6 +175,7 @@ def _machine(device: torch.device) -> dict:
     }
     if device.type == "cuda":
         info["gpu"] = torch.cuda.get_device_name(device)
+    info["peak_matmul_gflops"] = _peak_matmul_gflops(device, dtype, peak_size)
     return info
 
 
@@ -157,6 +191,7 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--threads", type=int, default=0, help="torch threads on CPU (0: torch's default)")
     parser.add_argument("--mixed-times", action="store_true", help="one Gaussian at another time (no shared path)")
     parser.add_argument("--no-memory", action="store_true", help="skip the CPU peak-memory worker processes")
+    parser.add_argument("--peak-size", type=int, default=2048, help="side of the product that measures the peak")
     parser.add_argument("--out", default=None, help="write the JSON here (default: stdout)")
     parser.add_argument("--worker", nargs=2, default=None, help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
@@ -173,6 +208,7 @@ def main(argv: list[str] | None = None) -> None:
     unknown = sorted(set(precisions) - set(FIELD_PRECISIONS))
     if unknown:
         parser.error(f"--precisions: unknown {unknown}; known: {sorted(FIELD_PRECISIONS)}")
+    machine = _machine(device, dtype, args.peak_size)
     results = []
     for n in sizes:
         rows = [_time(name, n, args, device, dtype, p) for p in precisions for name in names]
@@ -180,13 +216,14 @@ def main(argv: list[str] | None = None) -> None:
         for r in rows:
             base = same.get((BASELINE, r["precision"]))
             r["ratio_to_" + BASELINE] = r["ms_median"] / base if base else None
+            r["matmul_floor_ms"] = r["matmul_gflop"] / machine["peak_matmul_gflops"] * 1e3
             full = same.get((r["field"], "float32"))
             r["ratio_to_float32"] = r["ms_median"] / full if full else None
             if device.type == "cpu" and not args.no_memory and r["precision"] == "float32":
                 r["peak_mib"] = _cpu_peak_mib(r["field"], n, args)
             print(json.dumps(r), file=sys.stderr)
         results += rows
-    report = {"machine": _machine(device), "dtype": args.dtype, "reps": args.reps, "results": results}
+    report = {"machine": machine, "dtype": args.dtype, "reps": args.reps, "results": results}
     text = json.dumps(report, indent=2)
     if args.out:
         Path(args.out).write_text(text)

@@ -1,0 +1,39 @@
+"""``benchmarks/fields.py``: its matrix-product count and floor, on a few Gaussians."""
+
+from __future__ import annotations
+
+import importlib.util
+import json
+from pathlib import Path
+
+import pytest
+
+_FIELDS = Path(__file__).resolve().parents[2] / "benchmarks" / "fields.py"
+
+
+def _fields_benchmark():
+    spec = importlib.util.spec_from_file_location("fields_benchmark", _FIELDS)
+    mod = importlib.util.module_from_spec(spec)
+    spec.loader.exec_module(mod)
+    return mod
+
+
+def test_matmul_count_and_floor(tmp_path):
+    """The count grows with N (the regulariser's part does not), is zero without networks, and the floor is the count
+    at the measured peak."""
+    out = tmp_path / "fields.json"
+    args = ["--sizes", "40,80", "--fields", "static,hexplane,hybrid", "--reps", "1", "--warmup", "0"]
+    args += ["--peak-size", "256", "--no-memory", "--threads", "1", "--out", str(out)]
+    _fields_benchmark().main(args)
+    report = json.loads(out.read_text())
+    peak = report["machine"]["peak_matmul_gflops"]
+    assert peak > 0
+    rows = {(r["field"], r["n"]): r for r in report["results"]}
+    assert rows["static", 40]["matmul_gflop"] == 0
+    for name in ("hexplane", "hybrid"):
+        small, large = rows[name, 40], rows[name, 80]
+        assert small["matmul_gflop"] > 0
+        assert large["matmul_gflop"] == pytest.approx(2 * small["matmul_gflop"], rel=1e-2)
+        assert small["matmul_floor_ms"] == pytest.approx(small["matmul_gflop"] / peak * 1e3)
+        assert small["matmul_gflops"] == pytest.approx(small["matmul_gflop"] / small["ms_median"] * 1e3)
+    assert rows["hybrid", 40]["matmul_gflop"] > 5 * rows["hexplane", 40]["matmul_gflop"]
