@@ -208,6 +208,8 @@ def main(argv: list[str] | None = None) -> None:
     unknown = sorted(set(precisions) - set(FIELD_PRECISIONS))
     if unknown:
         parser.error(f"--precisions: unknown {unknown}; known: {sorted(FIELD_PRECISIONS)}")
+    if args.peak_size < 1:
+        parser.error(f"--peak-size must be a positive side length, got {args.peak_size}")
     machine = _machine(device, dtype, args.peak_size)
     results = []
     for n in sizes:

@@ -37,3 +37,9 @@ def test_matmul_count_and_floor(tmp_path):
         assert small["matmul_floor_ms"] == pytest.approx(small["matmul_gflop"] / peak * 1e3)
         assert small["matmul_gflops"] == pytest.approx(small["matmul_gflop"] / small["ms_median"] * 1e3)
     assert rows["hybrid", 40]["matmul_gflop"] > 5 * rows["hexplane", 40]["matmul_gflop"]
+
+
+def test_peak_size_must_be_positive(capsys):
+    with pytest.raises(SystemExit):
+        _fields_benchmark().main(["--sizes", "10", "--fields", "static", "--peak-size", "0", "--no-memory"])
+    assert "--peak-size must be a positive side length, got 0" in capsys.readouterr().err
