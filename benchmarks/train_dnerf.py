@@ -156,6 +156,9 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads (default: torch's choice)")
     parser.add_argument("--out", type=Path, default=Path("runs/bench"))
     args = parser.parse_args(argv)
+    for option, rate in (("--grid-lr", args.grid_lr), ("--field-lr", args.field_lr)):
+        if rate is not None and not rate > 0:
+            parser.error(f"{option} must be a learning rate > 0, got {rate}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     record = run(args)

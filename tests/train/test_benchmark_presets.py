@@ -146,3 +146,11 @@ def test_fields_benchmark_times_both_precisions_with_ratios(tmp_path):
     assert json.loads(out.read_text())["results"][0]["mixed_times"] is True
     with pytest.raises(SystemExit):
         bench.main(["--sizes", "8", "--precisions", "float16"])
+
+
+@pytest.mark.parametrize("option", ["--grid-lr", "--field-lr"])
+def test_rate_options_must_be_positive(option, tmp_path, capsys):
+    """A rate of zero is refused by the parser, before any data is read."""
+    with pytest.raises(SystemExit):
+        _bench().main(["--data", str(tmp_path), "--scene", "none", option, "0"])
+    assert f"{option} must be a learning rate > 0, got 0.0" in capsys.readouterr().err
