@@ -66,23 +66,35 @@ class HexPlaneConfig:
     plane_tv: str = "tv"
 
 
-def hexplane_features(points: torch.Tensor, levels: Sequence[Sequence[torch.Tensor]]) -> torch.Tensor:
+def hexplane_features(
+    points: torch.Tensor, levels: Sequence[Sequence[torch.Tensor]], batches: int | None = None
+) -> torch.Tensor:
     """Sample a multi-resolution HexPlane.
 
     Args:
         points: normalised (x, y, z, t) in [-1, 1] (outside: clamped to the border), [N, 4].
         levels: per resolution, the six planes in :data:`PLANE_AXES` order, each [1, D, R_j, R_i].
+        batches: split the points into this many ``grid_sample`` batches over the same plane. ``grid_sample``'s
+            CPU backward runs in parallel over the batch only, so None (the default) takes one batch per torch
+            thread on the CPU and one on other devices. The values do not depend on it; the planes' gradients
+            are summed in another order (equal up to rounding).
 
     Returns:
         The per-level product of the six bilinear samples, concatenated over levels, [N, D * levels].
     """
+    n = points.shape[0]
+    if batches is None:
+        batches = torch.get_num_threads() if points.device.type == "cpu" else 1
+    batches = max(1, min(batches, n))
+    padded = F.pad(points, (0, 0, 0, -n % batches))
     out = []
     for planes in levels:
         feature = points.new_ones(())
         for plane, (i, j) in zip(planes, PLANE_AXES, strict=True):
-            coords = points[:, [i, j]].reshape(1, 1, -1, 2).to(plane.dtype)
-            sample = F.grid_sample(plane, coords, mode="bilinear", padding_mode="border", align_corners=True)
-            feature = feature * sample[0, :, 0].transpose(0, 1)  # [N, D]
+            coords = padded[:, [i, j]].reshape(batches, 1, -1, 2).to(plane.dtype)
+            grid = plane.expand(batches, -1, -1, -1)
+            sample = F.grid_sample(grid, coords, mode="bilinear", padding_mode="border", align_corners=True)
+            feature = feature * sample[:, :, 0].transpose(1, 2).reshape(-1, plane.shape[1])[:n]  # [N, D]
         out.append(feature)
     return torch.cat(out, dim=-1)
 

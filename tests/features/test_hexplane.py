@@ -44,13 +44,14 @@ def _small_encoder():
     return enc
 
 
-def test_sampling_matches_looped_bilinear_reference_outputs_and_gradients():
+@pytest.mark.parametrize("batches", [None, 1, 2, 4, 6])
+def test_sampling_matches_looped_bilinear_reference_outputs_and_gradients(batches):
     enc = _small_encoder()
     g = torch.Generator().manual_seed(3)
     points = torch.rand(6, 4, generator=g, dtype=torch.float64) * 1.8 - 0.9
     points[0] = torch.tensor([-1.0, 1.0, 0.0, 1.0], dtype=torch.float64)  # corners and edges
     points[1] = torch.tensor([1.3, -1.2, 0.2, -2.0], dtype=torch.float64)  # outside: border clamp
-    out = enc(points)
+    out = hexplane_features(points, enc.planes(), batches=batches)  # 4 batches: 2 padded points
     ref = _reference(points, enc.planes())
     assert out.shape == (6, 4)
     torch.testing.assert_close(out, ref)
@@ -59,6 +60,20 @@ def test_sampling_matches_looped_bilinear_reference_outputs_and_gradients():
     grads_ref = torch.autograd.grad((ref * weights).sum(), list(enc.parameters()))
     for a, b in zip(grads, grads_ref, strict=True):
         torch.testing.assert_close(a, b)
+
+
+def test_batches_split_the_points_not_the_values():
+    enc = _small_encoder()
+    points = (torch.rand(7, 4, dtype=torch.float64) * 2.4 - 1.2).requires_grad_()
+    one = hexplane_features(points, enc.planes(), batches=1)
+    for batches in (3, 7, 50):  # uneven split, one point per batch, more batches than points
+        split = hexplane_features(points, enc.planes(), batches=batches)
+        torch.testing.assert_close(split, one, rtol=0, atol=0)
+        g_split = torch.autograd.grad(split.square().sum(), [points, *enc.parameters()])
+        g_one = torch.autograd.grad(one.square().sum(), [points, *enc.parameters()], retain_graph=True)
+        for a, b in zip(g_split, g_one, strict=True):
+            torch.testing.assert_close(a, b)
+    assert hexplane_features(points[:0], enc.planes(), batches=4).shape == (0, 4)
 
 
 def test_gradcheck_wrt_points():
