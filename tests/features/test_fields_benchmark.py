@@ -2,20 +2,11 @@
 
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 
-_FIELDS = Path(__file__).resolve().parents[2] / "benchmarks" / "fields.py"
-
-
-def _fields_benchmark():
-    spec = importlib.util.spec_from_file_location("fields_benchmark", _FIELDS)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.benchmark_module import load_benchmark
 
 
 def test_matmul_count_and_floor(tmp_path):
@@ -24,7 +15,7 @@ def test_matmul_count_and_floor(tmp_path):
     out = tmp_path / "fields.json"
     args = ["--sizes", "40,80", "--fields", "static,hexplane,hybrid", "--reps", "1", "--warmup", "0"]
     args += ["--peak-size", "256", "--no-memory", "--threads", "1", "--out", str(out)]
-    _fields_benchmark().main(args)
+    load_benchmark("fields").main(args)
     report = json.loads(out.read_text())
     peak = report["machine"]["peak_matmul_gflops"]
     assert peak > 0
@@ -41,5 +32,5 @@ def test_matmul_count_and_floor(tmp_path):
 
 def test_peak_size_must_be_positive(capsys):
     with pytest.raises(SystemExit):
-        _fields_benchmark().main(["--sizes", "10", "--fields", "static", "--peak-size", "0", "--no-memory"])
+        load_benchmark("fields").main(["--sizes", "10", "--fields", "static", "--peak-size", "0", "--no-memory"])
     assert "--peak-size must be a positive side length, got 0" in capsys.readouterr().err

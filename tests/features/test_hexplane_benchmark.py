@@ -2,24 +2,14 @@
 
 from __future__ import annotations
 
-import importlib.util
-from pathlib import Path
-
 import pytest
 
-_SCRIPT = Path(__file__).resolve().parents[2] / "benchmarks" / "hexplane.py"
-
-
-def _benchmark():
-    spec = importlib.util.spec_from_file_location("hexplane_benchmark", _SCRIPT)
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
+from tests.benchmark_module import load_benchmark
 
 
 def test_rows_and_ratios_to_the_one_batch_baseline(capsys):
     args = ["--sizes", "7,30", "--batches", "3", "--multires", "1", "--reps", "2", "--warmup", "0", "--rounds", "1"]
-    report = _benchmark().main(args)
+    report = load_benchmark("hexplane").main(args)
     assert '"ratio_to_1"' in capsys.readouterr().out
     rows = {(r["points"], r["batches"]): r for r in report["rows"]}
     assert sorted(rows) == [(7, 1), (7, 3), (30, 1), (30, 3)]  # the baseline is added when not asked for
@@ -32,5 +22,5 @@ def test_rows_and_ratios_to_the_one_batch_baseline(capsys):
 @pytest.mark.parametrize("bad", [["--sizes", "0"], ["--batches", "2,-1"], ["--reps", "0"], ["--threads", "-1"]])
 def test_bad_arguments_are_refused(bad, capsys):
     with pytest.raises(SystemExit):
-        _benchmark().main(bad)
+        load_benchmark("hexplane").main(bad)
     assert "error" in capsys.readouterr().err

@@ -1,29 +1,19 @@
 from __future__ import annotations
 
-import importlib.util
 import json
-from pathlib import Path
 
 import pytest
 import torch
 
 from kgs4d.data import BuiltinSceneConfig, load_dnerf, make_builtin_scene
 from kgs4d.train import OptimConfig, Trainer
+from tests.benchmark_module import load_benchmark
 from tests.train.fake_raster import fake_rasterization
 from tests.train.fakes import fake_field_factory
 
-_BENCH = Path(__file__).resolve().parents[2] / "benchmarks" / "train_dnerf.py"
-
-
-def _module(name):
-    spec = importlib.util.spec_from_file_location(name, _BENCH.parent / f"{name}.py")
-    mod = importlib.util.module_from_spec(spec)
-    spec.loader.exec_module(mod)
-    return mod
-
 
 def _bench():
-    return _module("train_dnerf")
+    return load_benchmark("train_dnerf")
 
 
 def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
@@ -61,7 +51,7 @@ def test_train_dnerf_records_a_curve_and_the_table_reads_it(tmp_path, capsys):
     from tests.data.dataset_writers import write_dnerf
 
     write_dnerf(tmp_path / "data" / "tiny", sizes=(4, 1, 2), width=16, height=12)
-    bench, table = _bench(), _module("dnerf_table")
+    bench, table = _bench(), load_benchmark("dnerf_table")
     assert bench.curve_stops(2000, 5) == [400, 800, 1200, 1600, 2000] and bench.curve_stops(7, 0) == [7]
     for method in ("hexplane", "static"):
         argv = ["--data", str(tmp_path / "data"), "--scene", "tiny", "--method", method, "--iterations", "4"]
@@ -77,14 +67,14 @@ def test_train_dnerf_records_a_curve_and_the_table_reads_it(tmp_path, capsys):
 
 
 def test_psnr_at_interpolates_the_curve():
-    table = _module("dnerf_table")
+    table = load_benchmark("dnerf_table")
     curve = [[10.0, 20.0], [20.0, 26.0]]
     assert table.psnr_at(curve, 15.0) == 23.0 and table.psnr_at(curve, 25.0) == 26.0
     assert table.psnr_at(curve, 5.0) is None and table.psnr_at([], 1.0) is None
 
 
 def test_field_variant_specs_parse_and_bad_ones_are_named():
-    parse = _module("field_variants").parse_variant
+    parse = load_benchmark("field_variants").parse_variant
     assert parse("hexplane") == ("hexplane", {})
     assert parse("hybrid:time_freqs=2,init_hidden=[32, 16],f_init=pe_mlp") == (
         "hybrid",
@@ -114,7 +104,7 @@ def test_field_motion_fit_learns_a_saved_models_motion(tmp_path, capsys):
               "shN": torch.zeros(n, 0, 3)}  # fmt: skip
     path = save_model(DynamicGaussians(splats, field, 0), TrainConfig(method="hexplane", field_overrides=small),
                       bounds, tmp_path / "model.kgs4d")  # fmt: skip
-    bench = _module("field_motion_fit")
+    bench = load_benchmark("field_motion_fit")
     spec = "hexplane:hexplane=" + '{"feature_dim":4,"resolution":[6,6,6,4],"multires":[1]},net_width=8'
     assert bench.main([str(path), spec, "--steps", "300", "--times", "5", "--threads", "1"]) == 0
     out = capsys.readouterr().out
@@ -132,7 +122,7 @@ def test_field_motion_fit_learns_a_saved_models_motion(tmp_path, capsys):
 
 
 def test_fields_benchmark_times_both_precisions_with_ratios(tmp_path):
-    bench = _module("fields")
+    bench = load_benchmark("fields")
     out = tmp_path / "fields.json"
     bench.main(["--sizes", "64", "--fields", "hexplane,mlp", "--precisions", "float32,bfloat16", "--reps", "2",
                 "--warmup", "0", "--threads", "1", "--no-memory", "--out", str(out)])  # fmt: skip
