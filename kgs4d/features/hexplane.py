@@ -74,7 +74,7 @@ def hexplane_features(
     Args:
         points: normalised (x, y, z, t) in [-1, 1] (outside: clamped to the border), [N, 4].
         levels: per resolution, the six planes in :data:`PLANE_AXES` order, each [1, D, R_j, R_i].
-        batches: split the points into this many ``grid_sample`` batches over the same plane. ``grid_sample``'s
+        batches: split the points into this many (>= 1) ``grid_sample`` batches over the same plane. ``grid_sample``'s
             CPU backward runs in parallel over the batch only, so None (the default) takes one batch per torch
             thread on the CPU and one on other devices. The values do not depend on it; the planes' gradients
             are summed in another order (equal up to rounding).
@@ -82,6 +82,8 @@ def hexplane_features(
     Returns:
         The per-level product of the six bilinear samples, concatenated over levels, [N, D * levels].
     """
+    if batches is not None and batches < 1:
+        raise ValueError(f"hexplane_features: batches must be >= 1 (or None for one per CPU thread), got {batches}")
     n = points.shape[0]
     if batches is None:
         batches = torch.get_num_threads() if points.device.type == "cpu" else 1
@@ -92,8 +94,8 @@ def hexplane_features(
         feature = points.new_ones(())
         for plane, (i, j) in zip(planes, PLANE_AXES, strict=True):
             coords = padded[:, [i, j]].reshape(batches, 1, -1, 2).to(plane.dtype)
-            grid = plane.expand(batches, -1, -1, -1)
-            sample = F.grid_sample(grid, coords, mode="bilinear", padding_mode="border", align_corners=True)
+            stacked = plane.expand(batches, -1, -1, -1)
+            sample = F.grid_sample(stacked, coords, mode="bilinear", padding_mode="border", align_corners=True)
             feature = feature * sample[:, :, 0].transpose(1, 2).reshape(-1, plane.shape[1])[:n]  # [N, D]
         out.append(feature)
     return torch.cat(out, dim=-1)

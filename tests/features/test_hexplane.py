@@ -74,6 +74,8 @@ def test_batches_split_the_points_not_the_values():
         for a, b in zip(g_split, g_one, strict=True):
             torch.testing.assert_close(a, b)
     assert hexplane_features(points[:0], enc.planes(), batches=4).shape == (0, 4)
+    with pytest.raises(ValueError, match="batches must be >= 1"):
+        hexplane_features(points, enc.planes(), batches=0)
 
 
 def test_gradcheck_wrt_points():
