@@ -88,7 +88,7 @@ def hexplane_features(
     if batches is None:
         batches = torch.get_num_threads() if points.device.type == "cpu" else 1
     batches = max(1, min(batches, n))
-    padded = F.pad(points, (0, 0, 0, -n % batches))
+    padded = F.pad(points, (0, 0, 0, batches - n % batches)) if n % batches else points
     out = []
     for planes in levels:
         feature = points.new_ones(())
