@@ -21,7 +21,7 @@ def main() -> None:
     parser.add_argument("--data", type=Path, required=True)
     parser.add_argument("--out", type=Path, required=True)
     parser.add_argument("--method", default="hybrid")
-    parser.add_argument("--preset", default="dnerf-cpu", choices=("dnerf-cpu", "dnerf"))
+    parser.add_argument("--preset", default="dnerf-cpu", choices=("dnerf-cpu", "dnerf-cpu-long", "dnerf"))
     parser.add_argument("--downscale", type=int, default=2)
     parser.add_argument("--iterations", type=int, default=None)
     args = parser.parse_args()

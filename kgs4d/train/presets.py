@@ -75,6 +75,11 @@ def _dnerf_cpu() -> TrainConfig:
     )
 
 
+def _dnerf_cpu_long() -> TrainConfig:
+    """D-NeRF at 400x400 within an hour a scene on 2 CPU threads: the ``dnerf-cpu`` schedule scaled to 9k steps."""
+    return scale_schedule(_dnerf_cpu(), 9000)
+
+
 def _hypernerf() -> TrainConfig:
     """HyperNeRF: 40k steps (the paper), real images, no alpha."""
     return TrainConfig(iterations=40_000, coarse_iterations=3000, background="black", strategy=_GPU_STRATEGY)
@@ -129,6 +134,7 @@ PRESETS: dict[str, Callable[[], TrainConfig]] = {
     "cpu-small": _cpu_small,
     "dnerf": _dnerf,
     "dnerf-cpu": _dnerf_cpu,
+    "dnerf-cpu-long": _dnerf_cpu_long,
     "hypernerf": _hypernerf,
 }
 """Training presets by name."""

@@ -20,6 +20,9 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     """The 800x800 / 30k-step preset with its own settings, iterations cut to 3, on a tiny generated scene."""
     bench = _bench()
     assert bench.PROTOCOLS["gpu"] == ("dnerf", 1) and bench.PROTOCOLS["cpu"] == ("dnerf-cpu", 2)
+    assert bench.PROTOCOLS["cpu-long"] == ("dnerf-cpu-long", 2)
+    long = bench.build_config("dnerf-cpu-long", "tiny", None, "cpu", 0)
+    assert long == bench.build_config("dnerf-cpu", "tiny", 9000, "cpu", 0, scale=True)
     full = bench.build_config("dnerf", "tiny", None, "cpu", 0)
     assert full.iterations == 30_000 and full.coarse_iterations == 3000 and full.background == "white"
     cfg = bench.build_config("dnerf", "tiny", 3, "cpu", 0)

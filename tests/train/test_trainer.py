@@ -145,7 +145,7 @@ def test_invalid_configs_and_presets():
         preset("nope")
     with pytest.raises(ValueError, match="unknown TrainConfig option"):
         preset("builtin", learning_rate=1.0)
-    for name in ("dnerf", "dnerf-cpu", "hypernerf", "colmap", "builtin", "cpu-small"):
+    for name in ("dnerf", "dnerf-cpu", "dnerf-cpu-long", "hypernerf", "colmap", "builtin", "cpu-small"):
         assert isinstance(preset(name), TrainConfig)
 
 
@@ -159,6 +159,8 @@ def test_scale_schedule_scales_every_step_count():
     assert (s.refine_start_iter, s.refine_stop_iter, s.refine_every, s.reset_every) == (100, 750, 50, 0)
     assert s.max_gaussians == full.strategy.max_gaussians and half.optim == full.optim
     assert scale_schedule(full, 2000) == full
+    assert preset("dnerf-cpu-long") == scale_schedule(full, 9000)
+    assert preset("dnerf-cpu-long").strategy.refine_stop_iter == 6750
     gpu = scale_schedule(preset("dnerf"), 3)
     assert gpu.coarse_iterations == 0 and gpu.strategy.refine_every == 1 and gpu.strategy.reset_every == 1
     with pytest.raises(ValueError, match="iterations must be >= 1"):
