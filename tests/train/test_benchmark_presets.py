@@ -20,9 +20,6 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     """The 800x800 / 30k-step preset with its own settings, iterations cut to 3, on a tiny generated scene."""
     bench = _bench()
     assert bench.PROTOCOLS["gpu"] == ("dnerf", 1) and bench.PROTOCOLS["cpu"] == ("dnerf-cpu", 2)
-    assert bench.PROTOCOLS["cpu-long"] == ("dnerf-cpu-long", 2)
-    long = bench.build_config("dnerf-cpu-long", "tiny", None, "cpu", 0)
-    assert long == bench.build_config("dnerf-cpu", "tiny", 9000, "cpu", 0, scale=True)
     full = bench.build_config("dnerf", "tiny", None, "cpu", 0)
     assert full.iterations == 30_000 and full.coarse_iterations == 3000 and full.background == "white"
     cfg = bench.build_config("dnerf", "tiny", 3, "cpu", 0)
@@ -48,6 +45,14 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     summary = trainer.train()
     assert summary["step"] == 3 and trainer.active_sh_degree() == 0
     assert all(torch.isfinite(p).all() for p in trainer.model.parameters())
+
+
+def test_long_cpu_protocol_is_the_cpu_schedule_scaled_to_9000_steps():
+    bench = _bench()
+    assert bench.PROTOCOLS["cpu-long"] == ("dnerf-cpu-long", 2)
+    long = bench.build_config("dnerf-cpu-long", "tiny", None, "cpu", 0)
+    assert long == bench.build_config("dnerf-cpu", "tiny", 9000, "cpu", 0, scale=True)
+    assert (long.iterations, long.coarse_iterations, long.strategy.refine_stop_iter) == (9000, 1350, 6750)
 
 
 def test_train_dnerf_records_a_curve_and_the_table_reads_it(tmp_path, capsys):
