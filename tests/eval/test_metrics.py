@@ -74,6 +74,15 @@ def test_ssim_variants_differ_at_borders_and_agree_on_identity():
     assert abs(ssim_3dgs(a, b).item() - ssim_kornia(a, b).item()) > 1e-4
 
 
+def test_ssim_variants_agree_when_both_images_are_equal_near_the_borders():
+    """Equal within twice the window's radius of every border: the padded windows see equal images."""
+    a, b = _pair((1, 32, 32, 3))
+    border = torch.ones(1, 32, 32, 1, dtype=torch.bool)
+    border[:, 10:-10, 10:-10] = False
+    a, b = a.masked_fill(border, 1.0), b.masked_fill(border, 1.0)
+    torch.testing.assert_close(ssim_3dgs(a, b), ssim_kornia(a, b), rtol=1e-6, atol=1e-7)
+
+
 def test_psnr_per_image():
     a, b = _pair((3, 8, 8, 3))
     mse = ((a - b) ** 2).mean(dim=(1, 2, 3))
