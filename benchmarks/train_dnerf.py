@@ -1,7 +1,7 @@
 """Train and evaluate one D-NeRF scene with one method; results as JSON with the machine's description.
 
 CPU protocol (default): 400x400 (downscale 2), preset ``dnerf-cpu`` (2k steps, about a quarter of an hour a scene).
-Long CPU protocol: ``--preset cpu-long``, the same at 9k steps (``dnerf-cpu-long``, under an hour a scene, 2 threads).
+Long CPU protocol: ``--preset cpu-long``, the same at 11k steps (``dnerf-cpu-long``, under an hour a scene, 2 threads).
 GPU protocol of the paper: 800x800, 30k steps, preset ``dnerf``:
 
     python benchmarks/train_dnerf.py --data ../shared/data/dnerf --scene lego --method hybrid

@@ -76,8 +76,8 @@ def _dnerf_cpu() -> TrainConfig:
 
 
 def _dnerf_cpu_long() -> TrainConfig:
-    """D-NeRF at 400x400 within an hour a scene on 2 CPU threads: the ``dnerf-cpu`` schedule scaled to 9k steps."""
-    return scale_schedule(_dnerf_cpu(), 9000)
+    """D-NeRF at 400x400 within an hour a scene on 2 CPU threads: the ``dnerf-cpu`` schedule scaled to 11k steps."""
+    return scale_schedule(_dnerf_cpu(), 11_000)
 
 
 def _hypernerf() -> TrainConfig:

@@ -47,12 +47,12 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     assert all(torch.isfinite(p).all() for p in trainer.model.parameters())
 
 
-def test_long_cpu_protocol_is_the_cpu_schedule_scaled_to_9000_steps():
+def test_long_cpu_protocol_is_the_cpu_schedule_scaled_to_11000_steps():
     bench = _bench()
     assert bench.PROTOCOLS["cpu-long"] == ("dnerf-cpu-long", 2)
     long = bench.build_config("dnerf-cpu-long", "tiny", None, "cpu", 0)
-    assert long == bench.build_config("dnerf-cpu", "tiny", 9000, "cpu", 0, scale=True)
-    assert (long.iterations, long.coarse_iterations, long.strategy.refine_stop_iter) == (9000, 1350, 6750)
+    assert long == bench.build_config("dnerf-cpu", "tiny", 11_000, "cpu", 0, scale=True)
+    assert (long.iterations, long.coarse_iterations, long.strategy.refine_stop_iter) == (11_000, 1650, 8250)
 
 
 def test_train_dnerf_records_a_curve_and_the_table_reads_it(tmp_path, capsys):

@@ -159,8 +159,8 @@ def test_scale_schedule_scales_every_step_count():
     assert (s.refine_start_iter, s.refine_stop_iter, s.refine_every, s.reset_every) == (100, 750, 50, 0)
     assert s.max_gaussians == full.strategy.max_gaussians and half.optim == full.optim
     assert scale_schedule(full, 2000) == full
-    assert preset("dnerf-cpu-long") == scale_schedule(full, 9000)
-    assert preset("dnerf-cpu-long").strategy.refine_stop_iter == 6750
+    assert preset("dnerf-cpu-long") == scale_schedule(full, 11_000)
+    assert preset("dnerf-cpu-long").strategy.refine_stop_iter == 8250
     gpu = scale_schedule(preset("dnerf"), 3)
     assert gpu.coarse_iterations == 0 and gpu.strategy.refine_every == 1 and gpu.strategy.reset_every == 1
     with pytest.raises(ValueError, match="iterations must be >= 1"):
