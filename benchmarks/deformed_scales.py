@@ -1,0 +1,96 @@
+"""How a trained model's field changes its Gaussians' sizes: the share it shrinks below a size at every time.
+
+    python benchmarks/deformed_scales.py runs/s15/standup_hybrid_11k/model.kgs4d \
+        runs/s15/standup_hexplane_11k/model.kgs4d --below 0.002 --scene ../shared/data/dnerf/standup
+
+For each model file: the number of Gaussians; the share whose largest deformed scale (scene units) is below
+``--below`` at every one of ``--times`` evenly spaced times, at any of them, and in the canonical Gaussians;
+quantiles of the change of the largest log-scale that the field makes (over all Gaussians and times); and the
+median opacity of the Gaussians below ``--below`` at every time. Gaussians that small render as the rasterizer's
+``eps2d`` blur (0.3 px^2), dots of one pixel or so; pruning and densification only see the canonical sizes. In
+D-NeRF at 400x400 (focal 555.6 px, cameras 4.03 from the origin) 0.002 scene units are 0.28 px at the origin.
+With ``--scene`` (a D-NeRF scene folder, read at ``--downscale``), also the test PSNR of the model with all its
+Gaussians and without those below ``--below`` at every time, and the render FPS of both.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+from pathlib import Path
+
+import torch
+
+QUANTILES = (0.1, 0.5, 0.9)
+
+
+def largest_log_scales(model, times: torch.Tensor) -> torch.Tensor:
+    """The largest deformed log-scale of every Gaussian at every time, [T, N]."""
+    with torch.no_grad():
+        return model.raw_at(times)["scales"].amax(dim=-1)
+
+
+def scale_report(model, times: torch.Tensor, below: float) -> dict[str, float | int | list[float]]:
+    """The statistics above for one model (a :class:`kgs4d.train.model.DynamicGaussians` with a field)."""
+    canonical = model.splats["scales"].detach().amax(dim=-1)  # [N]
+    largest = largest_log_scales(model, times)
+    small = largest < math.log(below)
+    always = small.all(dim=0)
+    change = (largest - canonical).flatten()
+    opacity = torch.sigmoid(model.splats["opacities"].detach().reshape(-1))
+    return {
+        "num_gaussians": int(canonical.shape[0]),
+        "below_at_every_time": float(always.float().mean()),
+        "below_at_any_time": float(small.any(dim=0).float().mean()),
+        "below_canonical": float((canonical < math.log(below)).float().mean()),
+        "log_scale_change_quantiles": change.quantile(torch.tensor(QUANTILES, dtype=change.dtype)).tolist(),
+        "median_opacity_below": float(opacity[always].median()) if bool(always.any()) else float("nan"),
+    }
+
+
+def without_small(model, times: torch.Tensor, below: float):
+    """The model without the Gaussians whose largest deformed scale is below ``below`` at every time."""
+    from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians
+
+    keep = ~(largest_log_scales(model, times) < math.log(below)).all(dim=0)
+    splats = {k: model.splats[k].detach()[keep] for k in SPLAT_KEYS}
+    return DynamicGaussians(splats, model.field, model.sh_degree, model.field_dtype)
+
+
+def main(argv: list[str] | None = None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    parser.add_argument("models", nargs="+", type=Path, help="model files written by training (model.kgs4d)")
+    parser.add_argument("--below", type=float, default=0.002, help="size in scene units")
+    parser.add_argument("--times", type=int, default=11, help="evenly spaced times in [0, 1]")
+    parser.add_argument("--scene", type=Path, default=None, help="D-NeRF scene folder: also score the test split")
+    parser.add_argument("--downscale", type=int, default=2, help="image downscale of --scene")
+    parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
+    args = parser.parse_args(argv)
+    if args.below <= 0 or args.times < 1:
+        parser.error(f"--below must be positive and --times at least 1, got {args.below} and {args.times}")
+    if args.threads:
+        torch.set_num_threads(args.threads)
+    from kgs4d.data import load_dnerf
+    from kgs4d.eval.runner import evaluate
+    from kgs4d.export.model_file import load_model
+    from kgs4d.train.model import default_rasterize_fn
+
+    scene = None if args.scene is None else load_dnerf(args.scene, downscale=args.downscale, background="white")
+    times = torch.linspace(0.0, 1.0, args.times) if args.times > 1 else torch.zeros(1)
+    for path in args.models:
+        model, config, _ = load_model(path)
+        if model.field is None or model.field.num_parameters == 0:
+            raise SystemExit(f"{path}: the model has no deformation field (method {config.method!r})")
+        row = {"model": str(path), "method": config.method, "below": args.below, "times": args.times}
+        row |= scale_report(model, times, args.below)
+        if scene is not None:
+            for name, scored in (("all", model), ("without_below", without_small(model, times, args.below))):
+                result = evaluate(scored, scene, default_rasterize_fn(), background="white", warmup=1, lpips_net=None)
+                row |= {f"psnr_{name}": result["psnr"], f"fps_{name}": result["fps"]}
+        print(json.dumps(row))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

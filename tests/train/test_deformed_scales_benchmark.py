@@ -1,0 +1,93 @@
+"""``benchmarks/deformed_scales.py``: the share of Gaussians a field shrinks below a size; the model without them."""
+
+from __future__ import annotations
+
+import json
+import math
+
+import pytest
+import torch
+
+from kgs4d.export.model_file import gaussians_at, save_model
+from kgs4d.train import TrainConfig
+from kgs4d.train.model import DynamicGaussians
+from kgs4d.train.setup import default_field_factory
+from tests.benchmark_module import load_benchmark
+
+SMALL = {"hexplane": {"feature_dim": 4, "resolution": (6, 6, 6, 4), "multires": (1,)}, "net_width": 8}
+BOUNDS = (-torch.ones(3), torch.ones(3))
+
+
+def _model(n: int = 40) -> DynamicGaussians:
+    """Half the Gaussians large and opaque, half tiny (e^-9 < 0.002) and transparent; the field is the identity."""
+    torch.manual_seed(0)
+    tiny = torch.arange(n) % 2 == 1
+    splats = {"means": torch.rand(n, 3) * 1.6 - 0.8, "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+              "scales": torch.where(tiny, -9.0, -2.0)[:, None].repeat(1, 3),
+              "opacities": torch.where(tiny, -10.0, 2.0), "sh0": torch.rand(n, 1, 3),
+              "shN": torch.zeros(n, 0, 3)}  # fmt: skip
+    return DynamicGaussians(splats, default_field_factory("hexplane", BOUNDS, SMALL), 0)
+
+
+def _shrink_all(model: DynamicGaussians, by: float) -> None:
+    last = model.field.head_scale[-1][-1]
+    with torch.no_grad():
+        last.bias.fill_(by)
+
+
+def test_report_matches_a_loop_over_times():
+    bench = load_benchmark("deformed_scales")
+    model = _model()
+    with torch.no_grad():
+        for p in model.field.parameters():  # the time planes start at one: perturbed, sizes vary in time
+            p.add_(0.5 * torch.randn_like(p))
+    times = torch.linspace(0, 1, 5)
+    with torch.no_grad():
+        largest = torch.stack([gaussians_at(model, float(t))["scales"].amax(-1) for t in times])  # [T, N]
+    below = float(largest[:, 0::2].median().exp())  # a size the large Gaussians cross in time
+    report = bench.scale_report(model, times, below)
+    small = largest < math.log(below)
+    canonical = model.splats["scales"].detach().amax(-1)
+    assert report["num_gaussians"] == 40
+    assert report["below_canonical"] == pytest.approx((canonical < math.log(below)).float().mean().item())
+    assert report["below_at_every_time"] == pytest.approx(small.all(0).float().mean().item())
+    assert report["below_at_any_time"] == pytest.approx(small.any(0).float().mean().item())
+    assert report["below_at_any_time"] > report["below_at_every_time"] >= 0.5
+    expected = (largest - canonical).flatten().quantile(torch.tensor(bench.QUANTILES))
+    torch.testing.assert_close(torch.tensor(report["log_scale_change_quantiles"]), expected)
+    _shrink_all(model, -50.0)
+    assert bench.scale_report(model, times, below)["below_at_every_time"] == 1.0
+
+
+def test_without_small_drops_what_the_field_shrinks_and_scores_both(tmp_path, capsys):
+    from tests.data.dataset_writers import write_dnerf
+
+    bench = load_benchmark("deformed_scales")
+    model = _model()
+    times = torch.linspace(0, 1, 3)
+    kept = bench.without_small(model, times, 0.002)
+    assert kept.num_gaussians == 20
+    torch.testing.assert_close(kept.splats["means"], model.splats["means"][0::2])
+    path = save_model(model, TrainConfig(method="hexplane", field_overrides=SMALL), BOUNDS, tmp_path / "m.kgs4d")
+    write_dnerf(tmp_path / "scene", sizes=(2, 1, 2), width=16, height=12)
+    args = [str(path), "--times", "3", "--scene", str(tmp_path / "scene"), "--downscale", "1", "--threads", "1"]
+    assert bench.main(args) == 0
+    row = json.loads(capsys.readouterr().out.strip())
+    assert row["below_at_every_time"] == 0.5 and row["median_opacity_below"] < 1e-4
+    assert row["psnr_all"] == pytest.approx(row["psnr_without_below"], abs=1e-3)  # the tiny ones are transparent
+    _shrink_all(model, -50.0)
+    shrunk = save_model(model, TrainConfig(method="hexplane", field_overrides=SMALL), BOUNDS, tmp_path / "s.kgs4d")
+    assert bench.main([str(shrunk), "--times", "3"]) == 0
+    assert json.loads(capsys.readouterr().out.strip())["below_at_every_time"] == 1.0
+
+
+def test_bad_arguments_and_static_models_are_named(tmp_path, capsys):
+    bench = load_benchmark("deformed_scales")
+    model = _model()
+    static = DynamicGaussians(dict(model.splats), default_field_factory("static", BOUNDS, {}), 0)
+    path = save_model(static, TrainConfig(method="static"), BOUNDS, tmp_path / "static.kgs4d")
+    with pytest.raises(SystemExit, match="static.kgs4d: the model has no deformation field"):
+        bench.main([str(path)])
+    with pytest.raises(SystemExit):
+        bench.main([str(path), "--below", "0"])
+    assert "--below must be positive" in capsys.readouterr().err
