@@ -74,12 +74,16 @@ def main(argv: list[str] | None = None) -> int:
     from kgs4d.data import load_dnerf
     from kgs4d.eval.runner import evaluate
     from kgs4d.export.model_file import load_model
+    from kgs4d.train.checkpoint import CheckpointError
     from kgs4d.train.model import default_rasterize_fn
 
     scene = None if args.scene is None else load_dnerf(args.scene, downscale=args.downscale, background="white")
-    times = torch.linspace(0.0, 1.0, args.times) if args.times > 1 else torch.zeros(1)
+    times = torch.linspace(0.0, 1.0, args.times)
     for path in args.models:
-        model, config, _ = load_model(path)
+        try:
+            model, config, _ = load_model(path)
+        except CheckpointError as err:
+            raise SystemExit(str(err)) from None
         if model.field is None or model.field.num_parameters == 0:
             raise SystemExit(f"{path}: the model has no deformation field (method {config.method!r})")
         row = {"model": str(path), "method": config.method, "below": args.below, "times": args.times}

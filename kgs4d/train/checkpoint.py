@@ -3,9 +3,7 @@
 from __future__ import annotations
 
 import os
-import pickle
 import tempfile
-import zipfile
 from pathlib import Path
 from typing import Any
 
@@ -68,7 +66,7 @@ def load_checked(path: Path, kind: str, strict_version: bool) -> dict[str, Any]:
         raise CheckpointError(f"{path}: no such {kind} file")
     try:
         payload = torch.load(path, map_location="cpu", weights_only=True)
-    except (RuntimeError, EOFError, pickle.UnpicklingError, zipfile.BadZipFile, OSError, ValueError) as err:
+    except Exception as err:  # foreign bytes fail in many ways: UnpicklingError, EOFError, even KeyError
         raise CheckpointError(f"{path}: corrupt or not a kgs4d {kind} file ({type(err).__name__}: {err})") from err
     if not isinstance(payload, dict) or payload.get("kind") != kind:
         found = payload.get("kind") if isinstance(payload, dict) else type(payload).__name__

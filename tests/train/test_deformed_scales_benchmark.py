@@ -88,6 +88,9 @@ def test_bad_arguments_and_static_models_are_named(tmp_path, capsys):
     path = save_model(static, TrainConfig(method="static"), BOUNDS, tmp_path / "static.kgs4d")
     with pytest.raises(SystemExit, match="static.kgs4d: the model has no deformation field"):
         bench.main([str(path)])
+    (tmp_path / "junk.kgs4d").write_bytes(b"not a model")
+    with pytest.raises(SystemExit, match="junk.kgs4d"):
+        bench.main([str(tmp_path / "junk.kgs4d")])
     with pytest.raises(SystemExit):
         bench.main([str(path), "--below", "0"])
     assert "--below must be positive" in capsys.readouterr().err

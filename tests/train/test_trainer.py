@@ -115,6 +115,9 @@ def test_bad_checkpoints_give_clear_errors(tmp_path, tiny_scene, tiny_config, in
     bad.write_bytes(b"not a checkpoint at all")
     with pytest.raises(CheckpointError, match="bad.pt.*corrupt"):
         Trainer.resume(bad, tiny_scene, **injected)
+    bad.write_bytes(b"junk\n")  # torch.load raises KeyError on these bytes
+    with pytest.raises(CheckpointError, match="bad.pt.*corrupt"):
+        Trainer.resume(bad, tiny_scene, **injected)
     with pytest.raises(CheckpointError, match="no such"):
         Trainer.resume(tmp_path / "missing.pt", tiny_scene, **injected)
     cfg = dataclasses.replace(tiny_config, iterations=2, coarse_iterations=1)
