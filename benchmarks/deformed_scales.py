@@ -6,11 +6,11 @@
 For each model file: the number of Gaussians; the share whose largest deformed scale (scene units) is below
 ``--below`` at every one of ``--times`` evenly spaced times, at any of them, and in the canonical Gaussians;
 quantiles of the change of the largest log-scale that the field makes (over all Gaussians and times); and the
-median opacity of the Gaussians below ``--below`` at every time. Gaussians that small render as the rasterizer's
-``eps2d`` blur (0.3 px^2), dots of one pixel or so; pruning and densification only see the canonical sizes. In
-D-NeRF at 400x400 (focal 555.6 px, cameras 4.03 from the origin) 0.002 scene units are 0.28 px at the origin.
-With ``--scene`` (a D-NeRF scene folder, read at ``--downscale``), also the test PSNR of the model with all its
-Gaussians and without those below ``--below`` at every time, and the render FPS of both.
+median opacity of the Gaussians below ``--below`` at every time. In classic mode Gaussians that small render as
+the rasterizer's ``eps2d`` blur (0.3 px^2), dots of one pixel or so; pruning and densification only see the
+canonical sizes. In D-NeRF at 400x400 (focal 555.6 px, cameras 4.03 from the origin) 0.002 scene units are
+0.28 px at the origin. With ``--scene`` (a D-NeRF scene folder, read at ``--downscale``), also the test PSNR of
+the model with all its Gaussians and without those below ``--below`` at every time, and the render FPS of both.
 """
 
 from __future__ import annotations
@@ -71,13 +71,16 @@ def main(argv: list[str] | None = None) -> int:
         parser.error(f"--below must be positive and --times at least 1, got {args.below} and {args.times}")
     if args.threads:
         torch.set_num_threads(args.threads)
-    from kgs4d.data import load_dnerf
+    from kgs4d.data import DatasetError, load_dnerf
     from kgs4d.eval.runner import evaluate
     from kgs4d.export.model_file import load_model
     from kgs4d.train.checkpoint import CheckpointError
     from kgs4d.train.model import default_rasterize_fn
 
-    scene = None if args.scene is None else load_dnerf(args.scene, downscale=args.downscale, background="white")
+    try:
+        scene = None if args.scene is None else load_dnerf(args.scene, downscale=args.downscale, background="white")
+    except DatasetError as err:
+        raise SystemExit(f"--scene: {err}") from None
     times = torch.linspace(0.0, 1.0, args.times)
     for path in args.models:
         try:

@@ -91,6 +91,8 @@ def test_bad_arguments_and_static_models_are_named(tmp_path, capsys):
     (tmp_path / "junk.kgs4d").write_bytes(b"not a model")
     with pytest.raises(SystemExit, match="junk.kgs4d"):
         bench.main([str(tmp_path / "junk.kgs4d")])
+    with pytest.raises(SystemExit, match="--scene: .*transforms_train.json"):
+        bench.main([str(path), "--scene", str(tmp_path)])
     with pytest.raises(SystemExit):
         bench.main([str(path), "--below", "0"])
     assert "--below must be positive" in capsys.readouterr().err
