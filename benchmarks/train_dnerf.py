@@ -50,11 +50,12 @@ def build_config(
     max_gaussians: int | None = None,
     grid_lr: float | None = None,
     field_lr: float | None = None,
+    strategy_overrides: dict | None = None,
 ):
     """The preset with the run's options; ``iterations`` alone cuts the run, with ``scale`` it scales the schedule.
 
     ``grid_lr`` sets the initial rate of the field's planes, and ``field_lr`` that of its networks; each scales its
-    final rate by the same factor.
+    final rate by the same factor. ``strategy_overrides`` replaces fields of the preset's ``DefaultStrategy``.
     """
     from kgs4d.train import preset, scale_schedule
 
@@ -63,8 +64,12 @@ def build_config(
     )
     if field_overrides:
         config = dataclasses.replace(config, field_overrides={**config.field_overrides, **field_overrides})
-    if max_gaussians is not None:
-        config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, max_gaussians=max_gaussians))
+    strategy_overrides = {
+        **(strategy_overrides or {}),
+        **({} if max_gaussians is None else {"max_gaussians": max_gaussians}),
+    }
+    if strategy_overrides:
+        config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, **strategy_overrides))
     if grid_lr is not None:
         grid = config.optim.grid_schedule.with_init(grid_lr)
         config = dataclasses.replace(config, optim=dataclasses.replace(config.optim, grid=grid))
@@ -98,7 +103,7 @@ def run(args: argparse.Namespace) -> dict:
     scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
     config = build_config(
         preset_name, args.method, args.iterations, args.device, args.seed, args.field, args.scale_schedule,
-        args.field_precision, args.max_gaussians, args.grid_lr, args.field_lr,
+        args.field_precision, args.max_gaussians, args.grid_lr, args.field_lr, args.strategy,
     )  # fmt: skip
     out = args.out / (args.name or f"{args.scene}_{args.method}_{args.preset}")
     start = time.perf_counter()
@@ -147,6 +152,9 @@ def main(argv: list[str] | None = None) -> int:
     )
     parser.add_argument("--max-gaussians", type=int, default=None, help="override the preset's Gaussian budget")
     parser.add_argument(
+        "--strategy", type=json.loads, default=None, help="densification options as JSON: '{\"refine_every\": 50}'"
+    )
+    parser.add_argument(
         "--grid-lr", type=float, default=None, help="initial rate of the field's planes (final rate scaled alike)"
     )
     parser.add_argument(
@@ -160,6 +168,12 @@ def main(argv: list[str] | None = None) -> int:
     for option, rate in (("--grid-lr", args.grid_lr), ("--field-lr", args.field_lr)):
         if rate is not None and not rate > 0:
             parser.error(f"{option} must be a learning rate > 0, got {rate}")
+    if args.strategy is not None:
+        from kgs4d.strategy import DefaultStrategy
+
+        known = {f.name for f in dataclasses.fields(DefaultStrategy)}
+        if not isinstance(args.strategy, dict) or set(args.strategy) - known:
+            parser.error(f"--strategy must be a JSON object with keys among {sorted(known)}, got {args.strategy}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     record = run(args)

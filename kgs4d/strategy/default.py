@@ -43,6 +43,9 @@ class DefaultStrategy:
         reset_every: opacity-reset period in steps (0 disables resets).
         max_gaussians: the hard budget on the number of Gaussians (0 for none).
         key_for_gradient: meta key of the 2D means whose gradient is read.
+        prune_deformed_scale3d: largest rendered scale (times scene scale) below which, at every step since the
+            last refinement, Gaussians are pruned (0 disables).
+        key_for_scales: meta key of the rendered (activated, deformed) scales, [..., N, 3].
     """
 
     prune_opa: float = 0.005
@@ -55,10 +58,18 @@ class DefaultStrategy:
     reset_every: int = 3000
     max_gaussians: int = 0
     key_for_gradient: str = "means2d"
+    prune_deformed_scale3d: float = 0.0
+    key_for_scales: str = "scales"
+
+    def __post_init__(self) -> None:
+        KORNIA_CHECK(
+            self.prune_deformed_scale3d >= 0.0,
+            f"prune_deformed_scale3d must be >= 0, got {self.prune_deformed_scale3d}",
+        )
 
     def initialize_state(self, scene_scale: float = 1.0) -> dict[str, Any]:
-        """Fresh strategy state: accumulated gradient and count (created lazily) and the scene scale."""
-        return {"grad2d": None, "count": None, "scene_scale": float(scene_scale)}
+        """Fresh strategy state: gradient, count and largest rendered scale (created lazily), and the scene scale."""
+        return {"grad2d": None, "count": None, "max_scale": None, "scene_scale": float(scene_scale)}
 
     def check_sanity(self, params: Params, optimizers: Mapping[str, torch.optim.Optimizer]) -> None:
         """Check that every Gaussian attribute has a parameter of N rows and its own single-group optimiser."""
@@ -113,21 +124,31 @@ class DefaultStrategy:
         self._update_state(params, state, info)
         kw = {"modules": list(modules), "module_optimizers": list(module_optimizers)}
         if step > self.refine_start_iter and step % self.refine_every == 0:
+            out["pruned"] = self._prune_shrunk(params, optimizers, state, kw)
             out["duplicated"], out["split"] = self._grow(params, optimizers, state, generator, kw)
-            out["pruned"] = self._prune(params, optimizers, state, step, kw)
+            out["pruned"] += self._prune(params, optimizers, state, step, kw)
             if state["grad2d"] is not None:
                 state["grad2d"].zero_()
                 state["count"].zero_()
+            state["max_scale"] = None
         if self.reset_every > 0 and step % self.reset_every == 0 and step > 0:
             reset_opa(params, optimizers, value=self.prune_opa * 2.0)
             out["reset"] = 1
         return out
 
     def _update_state(self, params: Params, state: MutableMapping[str, Any], info: Mapping[str, Any]) -> None:
+        n = params["means"].shape[0]
+        if self.prune_deformed_scale3d > 0:
+            KORNIA_CHECK(
+                self.key_for_scales in info,
+                f"prune_deformed_scale3d needs the rendered scales in meta[{self.key_for_scales!r}]",
+            )
+            largest = info[self.key_for_scales].detach().amax(dim=-1).reshape(-1, n).amax(dim=0)
+            seen = state.get("max_scale")
+            state["max_scale"] = largest if seen is None else torch.maximum(seen, largest)
         means2d = info[self.key_for_gradient]
         if means2d.grad is None:
             return
-        n = params["means"].shape[0]
         grads = means2d.grad.detach().clone().reshape(-1, n, 2)
         n_views = grads.shape[0]
         grads[..., 0] *= info["width"] / 2.0 * n_views
@@ -167,6 +188,22 @@ class DefaultStrategy:
         if n_split > 0:
             split(params, optimizers, state, is_split, generator=generator, **kw)
         return n_dupli, n_split
+
+    def _prune_shrunk(
+        self,
+        params: Params,
+        optimizers: Mapping[str, torch.optim.Optimizer],
+        state: MutableMapping[str, Any],
+        kw: dict[str, Any],
+    ) -> int:
+        if self.prune_deformed_scale3d <= 0 or state.get("max_scale") is None:
+            return 0
+        is_prune = state["max_scale"] < self.prune_deformed_scale3d * state["scene_scale"]
+        n_prune = int(is_prune.sum().item())
+        if not 0 < n_prune < is_prune.shape[0]:
+            return 0
+        remove(params, optimizers, state, is_prune, **kw)
+        return n_prune
 
     def _prune(
         self,

@@ -125,7 +125,8 @@ class DynamicGaussians(nn.Module):
             use_field: apply the deformation field (off in the coarse stage).
 
         Returns:
-            ``(colors [C, H, W, 3], alphas [C, H, W, 1], meta)`` of the rasterizer.
+            ``(colors [C, H, W, 3], alphas [C, H, W, 1], meta)`` of the rasterizer, with the rendered (activated,
+            deformed) scales added as ``meta["scales"]``, [N, 3] or [C, N, 3] (detached).
         """
         c = viewmats.shape[0]
         degree = self.sh_degree if sh_degree is None else sh_degree
@@ -138,14 +139,17 @@ class DynamicGaussians(nn.Module):
             g = g._replace(means=g.means[0], quats=g.quats[0], scales=g.scales[0])
         bgs = None if background is None else background.to(viewmats).expand(c, 3)
         if shared or self.field is None or not use_field:
-            return rasterize_fn(
+            rgb, alpha, meta = rasterize_fn(
                 g.means, g.quats, g.scales, g.opacities, colors, viewmats, Ks, width, height,
                 sh_degree=degree, backgrounds=bgs,
             )  # fmt: skip
-        n = g.opacities.shape[0]
-        rgb, alpha, meta = rasterize_fn(
-            g.means, g.quats, g.scales, g.opacities.expand(c, n), colors.expand(c, *colors.shape),
-            viewmats[:, None], Ks[:, None], width, height,
-            sh_degree=degree, backgrounds=None if bgs is None else bgs[:, None],
-        )  # fmt: skip
-        return rgb[:, 0], alpha[:, 0], meta
+        else:
+            n = g.opacities.shape[0]
+            rgb, alpha, meta = rasterize_fn(
+                g.means, g.quats, g.scales, g.opacities.expand(c, n), colors.expand(c, *colors.shape),
+                viewmats[:, None], Ks[:, None], width, height,
+                sh_degree=degree, backgrounds=None if bgs is None else bgs[:, None],
+            )  # fmt: skip
+            rgb, alpha = rgb[:, 0], alpha[:, 0]
+        meta["scales"] = g.scales.detach()
+        return rgb, alpha, meta

@@ -193,3 +193,59 @@ def test_per_gaussian_module_state_follows_the_same_rule():
     torch.testing.assert_close(field.embedding.data, emb[keep])
     assert fopt.param_groups[0]["params"][0] is field.embedding
     torch.testing.assert_close(fopt.state[field.embedding]["exp_avg"], m[keep])
+
+
+def _with_scales(info, largest):
+    """``info`` plus rendered scales [C, N, 3] whose largest entry per view and Gaussian is ``largest`` [C, N]."""
+    scales = torch.stack([largest, largest / 2, largest / 4], dim=-1)
+    return {**info, "scales": scales}
+
+
+def test_strategy_prunes_gaussians_shrunk_at_every_step_only():
+    params, opts = _splats(n=6)
+    params["opacities"].data.fill_(5.0)
+    strat = DefaultStrategy(
+        refine_start_iter=0, refine_every=2, reset_every=0, grow_grad2d=0.5, prune_deformed_scale3d=0.01
+    )
+    state = strat.initialize_state(scene_scale=2.0)  # threshold 0.02
+    means = params["means"].data.clone()
+    tiny, big = 0.001, 0.5
+    # views x Gaussians; Gaussian 1 is tiny in both views of both steps, 3 only in some, 4 grows and is tiny.
+    step1 = torch.tensor([[big, tiny, big, tiny, tiny, big], [big, tiny, big, big, tiny, big]])
+    step2 = torch.tensor([[big, tiny, big, tiny, tiny, big], [big, tiny, big, tiny, tiny, big]])
+    grad = torch.tensor([0.0, 0.0, 0.0, 0.0, 9.0, 0.0])
+    out = strat.step_post_backward(params, opts, state, 1, _with_scales(_info(params, grad), step1))
+    assert out["pruned"] == 0 and params["means"].shape[0] == 6
+    out = strat.step_post_backward(params, opts, state, 2, _with_scales(_info(params, grad), step2))
+    assert out["pruned"] == 2 and out["duplicated"] + out["split"] == 0  # 4 is pruned before it can grow
+    torch.testing.assert_close(params["means"].data, means[[0, 2, 3, 5]])
+    assert state["max_scale"] is None and state["grad2d"].shape == (4,)
+    strat.check_sanity(params, opts)
+
+
+def test_strategy_does_not_prune_rows_grown_in_the_same_refinement():
+    params, opts = _splats(n=3)
+    params["opacities"].data.fill_(5.0)
+    params["scales"].data.fill_(-10.0)  # small: the grown one is a clone
+    strat = DefaultStrategy(refine_start_iter=0, refine_every=1, reset_every=0, grow_grad2d=0.5,
+                            prune_deformed_scale3d=0.01)  # fmt: skip
+    state = strat.initialize_state()
+    largest = torch.tensor([[0.5, 0.5, 0.5]])
+    out = strat.step_post_backward(
+        params, opts, state, 1, _with_scales(_info(params, torch.tensor([9.0, 0, 0])), largest)
+    )
+    assert out["duplicated"] == 1 and out["pruned"] == 0 and params["means"].shape[0] == 4
+
+
+def test_shrunk_rule_off_by_default_and_checked():
+    params, opts = _splats(n=4)
+    params["opacities"].data.fill_(5.0)
+    strat = DefaultStrategy(refine_start_iter=0, refine_every=1, reset_every=0, grow_grad2d=1e9)
+    state = strat.initialize_state()
+    out = strat.step_post_backward(params, opts, state, 1, _info(params, torch.zeros(4)))  # no "scales" needed
+    assert out["pruned"] == 0 and state["max_scale"] is None
+    with pytest.raises(Exception, match="prune_deformed_scale3d must be >= 0"):
+        DefaultStrategy(prune_deformed_scale3d=-1.0)
+    on = DefaultStrategy(refine_start_iter=0, refine_every=1, prune_deformed_scale3d=0.01)
+    with pytest.raises(Exception, match=r"rendered scales in meta\['scales'\]"):
+        on.step_post_backward(params, opts, on.initialize_state(), 1, _info(params, torch.zeros(4)))

@@ -1,5 +1,6 @@
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import pytest
@@ -28,6 +29,10 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     assert scaled.coarse_iterations == 150 and scaled.strategy.refine_stop_iter == 750
     options = bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0, field_precision="bfloat16", max_gaussians=7)
     assert options.field_precision == "bfloat16" and options.strategy.max_gaussians == 7
+    shrunk = bench.build_config(
+        "dnerf-cpu", "tiny", None, "cpu", 0, strategy_overrides={"prune_deformed_scale3d": 4e-4}
+    )
+    assert shrunk.strategy == dataclasses.replace(options.strategy, max_gaussians=20_000, prune_deformed_scale3d=4e-4)
     fast_grid = bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0, grid_lr=3e-2).optim.grid
     assert fast_grid.init == pytest.approx(3e-2) and fast_grid.final == pytest.approx(3e-3)
     slow_net = bench.build_config("dnerf-cpu", "tiny", None, "cpu", 0, field_lr=1e-3).optim
@@ -38,8 +43,6 @@ def test_gpu_protocol_preset_runs_a_few_steps(tmp_path):
     root = make_builtin_scene(tmp_path / "s", BuiltinSceneConfig(resolution=16, n_train=3, n_val=1, n_test=1,
                                                                  supersample=1))  # fmt: skip
     scene = load_dnerf(root)
-    import dataclasses
-
     cfg = dataclasses.replace(cfg, init_points=50, field_overrides={})
     trainer = Trainer(scene, cfg, rasterize_fn=fake_rasterization, field_factory=fake_field_factory)
     summary = trainer.train()
@@ -72,6 +75,13 @@ def test_train_dnerf_records_a_curve_and_the_table_reads_it(tmp_path, capsys):
     assert table.main(["--runs", str(tmp_path / "nothing")]) == 1
     assert "no */metrics.json found" in capsys.readouterr().err
     assert "| tiny | hexplane |" in out and "| mean of 1 | static |" in out and "equal time" in out
+
+
+def test_train_dnerf_rejects_unknown_strategy_options(tmp_path, capsys):
+    argv = ["--data", str(tmp_path), "--scene", "tiny", "--strategy", '{"prune_tiny": 1}']
+    with pytest.raises(SystemExit):
+        _bench().main(argv)
+    assert "--strategy must be a JSON object with keys among" in capsys.readouterr().err
 
 
 def test_psnr_at_interpolates_the_curve():

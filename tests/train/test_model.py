@@ -33,6 +33,8 @@ def test_views_at_different_times_render_like_one_by_one(tiny_scene):
     assert batched.shape == (3, 16, 16, 3)
     torch.testing.assert_close(batched, single)
     assert meta["means2d"].shape[-2:] == (model.num_gaussians, 2)
+    expected = torch.stack([torch.exp(model.raw_at(t[i : i + 1])["scales"][0]) for i in range(3)])
+    torch.testing.assert_close(meta["scales"], expected)  # the deformed scales each view rendered
     shared = model.render(vm, K, torch.full((3,), 0.5), 16, 16, fake_rasterization, torch.ones(3))[0]
     assert not torch.allclose(shared[0], batched[0])  # time matters
 
@@ -42,10 +44,11 @@ def test_coarse_stage_ignores_the_field(tiny_scene):
     f = tiny_scene.train[0]
     args = (f.viewmat[None], f.K[None], torch.tensor([0.9]), 16, 16, fake_rasterization, torch.ones(3))
     with torch.no_grad():
-        static = model.render(*args, use_field=False)[0]
+        static, _, meta = model.render(*args, use_field=False)
         moved = model.render(*args)[0]
         canonical = DynamicGaussians(dict(model.splats.items()), None, 1).render(*args)[0]
     torch.testing.assert_close(static, canonical)
+    torch.testing.assert_close(meta["scales"], torch.exp(model.splats["scales"]))
     assert not torch.allclose(static, moved)
     assert model.nbytes() > canonical.numel()  # Gaussians + field
 

@@ -37,6 +37,17 @@ def test_training_improves_fit_and_logs(tmp_path, tiny_scene, tiny_config, injec
     assert (tmp_path / "checkpoint.pt").is_file()
 
 
+def test_trainer_feeds_rendered_scales_to_the_shrunk_rule(tiny_scene, tiny_config, injected):
+    strategy = dataclasses.replace(tiny_config.strategy, prune_deformed_scale3d=1e-6)
+    trainer = Trainer(tiny_scene, dataclasses.replace(tiny_config, strategy=strategy), **injected)
+    threshold = 1e-6 * trainer.scene_scale
+    with torch.no_grad():
+        trainer.model.splats["scales"][:40] = -20.0  # rendered far below the threshold at every step
+    trainer.train(until=strategy.refine_every + 1)  # the first refinement is at step refine_every
+    largest = torch.exp(trainer.model.splats["scales"]).amax(dim=-1)
+    assert int((largest < threshold).sum()) == 0 and trainer.model.num_gaussians >= 60
+
+
 def test_same_seed_same_result(tiny_scene, tiny_config, injected):
     cfg = dataclasses.replace(tiny_config, iterations=8)
     a, b = Trainer(tiny_scene, cfg, **injected), Trainer(tiny_scene, cfg, **injected)
