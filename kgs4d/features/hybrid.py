@@ -49,6 +49,9 @@ class HybridConfig:
         translation_scale: factor on the translation head (paper: 0.1).
         scale_scale: factor on the log-scale head (paper: 0.05).
         rotation_scale: factor on the rotation head (paper: 0.05).
+        scale_bound: with ``B > 0`` the log-scale change is ``B tanh(scale_scale head_s(h) / B)``, at most ``B``
+            in size (same slope at zero); 0 leaves it unbounded, as in the paper. Without a bound the field can
+            shrink a Gaussian to nothing at every time (docs/results.md).
         use_spatial: keep the spatial relation module (ablation switch).
         use_adapter: keep the dynamic feature adapter; without it f_adapt = f_init.
         use_multiscale: keep the multi-scale integration module.
@@ -74,6 +77,7 @@ class HybridConfig:
     translation_scale: float = 0.1
     scale_scale: float = 0.05
     rotation_scale: float = 0.05
+    scale_bound: float = 0.0
     use_spatial: bool = True
     use_adapter: bool = True
     use_multiscale: bool = True
@@ -99,6 +103,8 @@ class HybridField(DeformationField):
             raise ValueError(f"HybridConfig: widths must be positive, got {config}")
         if config.init not in LINEAR_INITS:
             raise ValueError(f"HybridConfig: init must be one of {LINEAR_INITS}, got {config.init!r}")
+        if not config.scale_bound >= 0:
+            raise ValueError(f"HybridConfig: scale_bound must be >= 0, got {config.scale_bound}")
         self.config = config
         self.bounds = SceneBounds(bounds)
         d = config.feature_dim
@@ -153,10 +159,13 @@ class HybridField(DeformationField):
         check_deform_inputs(self, means, quats, scales, t)
         h = self.features(means, t)["h"]
         c = self.config
+        d_scales = c.scale_scale * self.head_scale(h)
+        if c.scale_bound > 0:
+            d_scales = c.scale_bound * torch.tanh(d_scales / c.scale_bound)
         return DeformedGaussians(
             means=means + c.translation_scale * self.head_translation(h),
             quats=compose_rotation(quats, self.head_rotation(h), c.rotation_scale),
-            scales=scales + c.scale_scale * self.head_scale(h),
+            scales=scales + d_scales,
         )
 
     def regularization(self) -> torch.Tensor:

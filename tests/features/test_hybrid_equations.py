@@ -93,6 +93,18 @@ def test_heads_and_deformation_match_by_hand():
     assert (out.means - means).abs().max() > 1e-3  # the check is not vacuous
 
 
+def test_scale_bound_limits_the_log_scale_change():
+    free, bounded = _field(), _field(scale_bound=0.01)
+    means, quats, scales, t = random_gaussians(9, torch.float64)
+    ds = free.deform(means, quats, scales, t).scales - scales
+    out = bounded.deform(means, quats, scales, t)
+    torch.testing.assert_close(out.scales - scales, 0.01 * torch.tanh(ds / 0.01))
+    torch.testing.assert_close(out.means, free.deform(means, quats, scales, t).means)
+    assert ds.abs().max() > 0.02 and (out.scales - scales).abs().max() <= 0.01 + 1e-12  # the bound is reached
+    with pytest.raises(ValueError, match="scale_bound must be >= 0"):
+        HybridField(HybridConfig(**{**SMALL_HYBRID, "scale_bound": -1.0}))
+
+
 def test_time_encoding_uses_pi_octaves():
     field = _field()
     t = torch.tensor([[0.25]], dtype=torch.float64)
