@@ -40,6 +40,10 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--preset", default="builtin", choices=sorted(PRESETS), help="training preset")
     train.add_argument("--optim", default=None, choices=sorted(OPTIM_PRESETS), help="learning-rate preset")
     train.add_argument("--max-gaussians", type=int, default=None, help="hard budget on the number of Gaussians")
+    train.add_argument(
+        "--prune-deformed-scale3d", type=float, default=None,
+        help="prune Gaussians whose rendered largest scale stays below this times the scene scale (0: off)",
+    )  # fmt: skip
     train.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     train.add_argument("--no-eval", action="store_true", help="skip the test-split evaluation at the end")
     for name, kind in _TRAIN_OPTIONS.items():
@@ -79,10 +83,11 @@ def _train_config(args: argparse.Namespace) -> Any:
         base = preset(args.preset).coarse_iterations
         overrides["coarse_iterations"] = min(base, overrides["iterations"] // 4)
     config = preset(args.preset, **overrides)
-    if args.max_gaussians is not None:
-        config = dataclasses.replace(
-            config, strategy=dataclasses.replace(config.strategy, max_gaussians=args.max_gaussians)
-        )
+    strategy = {
+        k: getattr(args, k) for k in ("max_gaussians", "prune_deformed_scale3d") if getattr(args, k) is not None
+    }
+    if strategy:
+        config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, **strategy))
     return config
 
 

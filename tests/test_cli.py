@@ -32,8 +32,10 @@ def fakes(monkeypatch):
 def test_train_eval_render_export_end_to_end(tmp_path, dataset, fakes, capsys):
     run = tmp_path / "run"
     args = ["train", "--data", str(dataset), "--out", str(run), "--preset", "cpu-small", "--method", "tiny",
-            "--iterations", "6", "--init-points", "60", "--log-every", "3"]  # fmt: skip
+            "--iterations", "6", "--init-points", "60", "--log-every", "3",
+            "--prune-deformed-scale3d", "1e-4"]  # fmt: skip
     assert main(args) == 0
+    assert json.loads((run / "config.json").read_text())["strategy"]["prune_deformed_scale3d"] == 1e-4
     metrics = json.loads((run / "metrics.json").read_text())
     assert metrics["method"] == "tiny" and metrics["psnr"] > 0 and metrics["step"] == 6
     assert (run / "model.kgs4d").is_file() and (run / "metrics.md").is_file()
@@ -63,6 +65,8 @@ def test_bad_input_gives_clear_errors(tmp_path, dataset, fakes, capsys):
     assert "batch_size" in capsys.readouterr().err
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--field-precision", "float16"]) == 2
     assert "field_precision must be one of" in capsys.readouterr().err
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--prune-deformed-scale3d", "-1"]) == 2
+    assert "prune_deformed_scale3d must be >= 0" in capsys.readouterr().err
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--method", "nope"]) == 2
     assert "unknown method 'nope'" in capsys.readouterr().err
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r2"), "--resume"]) == 2

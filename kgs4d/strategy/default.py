@@ -62,10 +62,8 @@ class DefaultStrategy:
     key_for_scales: str = "scales"
 
     def __post_init__(self) -> None:
-        KORNIA_CHECK(
-            self.prune_deformed_scale3d >= 0.0,
-            f"prune_deformed_scale3d must be >= 0, got {self.prune_deformed_scale3d}",
-        )
+        if not self.prune_deformed_scale3d >= 0.0:
+            raise ValueError(f"DefaultStrategy: prune_deformed_scale3d must be >= 0, got {self.prune_deformed_scale3d}")
 
     def initialize_state(self, scene_scale: float = 1.0) -> dict[str, Any]:
         """Fresh strategy state: gradient, count and largest rendered scale (created lazily), and the scene scale."""

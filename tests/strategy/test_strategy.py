@@ -244,7 +244,7 @@ def test_shrunk_rule_off_by_default_and_checked():
     state = strat.initialize_state()
     out = strat.step_post_backward(params, opts, state, 1, _info(params, torch.zeros(4)))  # no "scales" needed
     assert out["pruned"] == 0 and state["max_scale"] is None
-    with pytest.raises(Exception, match="prune_deformed_scale3d must be >= 0"):
+    with pytest.raises(ValueError, match="prune_deformed_scale3d must be >= 0"):
         DefaultStrategy(prune_deformed_scale3d=-1.0)
     on = DefaultStrategy(refine_start_iter=0, refine_every=1, prune_deformed_scale3d=0.01)
     with pytest.raises(Exception, match=r"rendered scales in meta\['scales'\]"):
