@@ -57,17 +57,23 @@ def test_same_seed_same_result(tiny_scene, tiny_config, injected):
         assert torch.equal(v, _params(b)[k]), k
 
 
-def test_resume_equals_uninterrupted_run(tmp_path, tiny_scene, tiny_config, injected):
-    cfg = dataclasses.replace(tiny_config, batch_size=2, background="random")
+@pytest.mark.parametrize("prune_shrunk", [0.0, 0.024])  # 0.024 prunes at every refinement, across the checkpoint
+def test_resume_equals_uninterrupted_run(tmp_path, tiny_scene, tiny_config, injected, prune_shrunk):
+    strategy = dataclasses.replace(tiny_config.strategy, prune_deformed_scale3d=prune_shrunk)
+    cfg = dataclasses.replace(tiny_config, batch_size=2, background="random", strategy=strategy)
     full = Trainer(tiny_scene, cfg, tmp_path / "full", **injected)
     full.train()
     part = Trainer(tiny_scene, cfg, tmp_path / "part", **injected)
     part.train(until=10)
     ckpt = part.save_checkpoint()
+    saved = {k: v.clone() for k, v in part.strategy_state.items() if isinstance(v, torch.Tensor)}
+    assert ("max_scale" in saved) == (prune_shrunk > 0)  # mid-window (refinements at 8 and 12)
     del part
     torch.manual_seed(1234)  # resuming restores the global RNG too
     resumed = Trainer.resume(ckpt, tiny_scene, **injected)
     assert resumed.step == 10
+    for k, v in saved.items():
+        assert torch.equal(resumed.strategy_state[k], v), k
     resumed.train()
     a, b = _params(full), _params(resumed)
     assert a.keys() == b.keys()
