@@ -159,14 +159,12 @@ class HybridField(DeformationField):
         check_deform_inputs(self, means, quats, scales, t)
         h = self.features(means, t)["h"]
         c = self.config
-        d_scales = c.scale_scale * self.head_scale(h)
+        moved = means + c.translation_scale * self.head_translation(h)
+        turned = compose_rotation(quats, self.head_rotation(h), c.rotation_scale)
+        d_scales = c.scale_scale * self.head_scale(h)  # heads in this order: autograd sums h's gradient in it
         if c.scale_bound > 0:
             d_scales = c.scale_bound * torch.tanh(d_scales / c.scale_bound)
-        return DeformedGaussians(
-            means=means + c.translation_scale * self.head_translation(h),
-            quats=compose_rotation(quats, self.head_rotation(h), c.rotation_scale),
-            scales=scales + d_scales,
-        )
+        return DeformedGaussians(means=moved, quats=turned, scales=scales + d_scales)
 
     def regularization(self) -> torch.Tensor:
         """The HexPlane regularisers when ``f_init="hexplane"``, else zero."""
