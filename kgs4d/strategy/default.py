@@ -62,7 +62,8 @@ class DefaultStrategy:
     key_for_scales: str = "scales"
 
     def __post_init__(self) -> None:
-        if not self.prune_deformed_scale3d >= 0.0:
+        value = self.prune_deformed_scale3d
+        if not isinstance(value, (int, float)) or not value >= 0.0:
             raise ValueError(f"DefaultStrategy: prune_deformed_scale3d must be >= 0, got {self.prune_deformed_scale3d}")
 
     def initialize_state(self, scene_scale: float = 1.0) -> dict[str, Any]:
