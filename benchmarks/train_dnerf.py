@@ -64,10 +64,9 @@ def build_config(
     )
     if field_overrides:
         config = dataclasses.replace(config, field_overrides={**config.field_overrides, **field_overrides})
-    strategy_overrides = {
-        **(strategy_overrides or {}),
-        **({} if max_gaussians is None else {"max_gaussians": max_gaussians}),
-    }
+    strategy_overrides = dict(strategy_overrides or {})
+    if max_gaussians is not None:
+        strategy_overrides["max_gaussians"] = max_gaussians
     if strategy_overrides:
         config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, **strategy_overrides))
     if grid_lr is not None:
@@ -174,6 +173,10 @@ def main(argv: list[str] | None = None) -> int:
         known = {f.name for f in dataclasses.fields(DefaultStrategy)}
         if not isinstance(args.strategy, dict) or set(args.strategy) - known:
             parser.error(f"--strategy must be a JSON object with keys among {sorted(known)}, got {args.strategy}")
+        try:
+            DefaultStrategy(**args.strategy)
+        except ValueError as err:
+            parser.error(f"--strategy: {err}")
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     record = run(args)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from collections.abc import Iterable, Mapping, MutableMapping
 from dataclasses import dataclass
 from typing import Any
@@ -15,6 +16,7 @@ from kgs4d.strategy.ops import Params, duplicate, remove, reset_opa, split
 __all__ = ["DefaultStrategy"]
 
 _KEYS = ("means", "quats", "scales", "opacities", "sh0", "shN")
+_FIELD_KINDS: dict[str, Any] = {"float": (int, float), "int": int, "str": str}
 
 
 @dataclass(frozen=True)
@@ -62,9 +64,16 @@ class DefaultStrategy:
     key_for_scales: str = "scales"
 
     def __post_init__(self) -> None:
-        value = self.prune_deformed_scale3d
-        if not isinstance(value, (int, float)) or not value >= 0.0:
-            raise ValueError(f"DefaultStrategy: prune_deformed_scale3d must be >= 0, got {self.prune_deformed_scale3d}")
+        problems = []
+        for f in dataclasses.fields(self):
+            value = getattr(self, f.name)
+            kinds = _FIELD_KINDS[str(f.type)]
+            if isinstance(value, bool) or not isinstance(value, kinds):
+                problems.append(f"{f.name} must be of type {f.type}, got {value!r}")
+            elif kinds is not str and not value >= (1 if f.name == "refine_every" else 0):
+                problems.append(f"{f.name} must be >= {1 if f.name == 'refine_every' else 0}, got {value}")
+        if problems:
+            raise ValueError("DefaultStrategy: " + "; ".join(problems))
 
     def initialize_state(self, scene_scale: float = 1.0) -> dict[str, Any]:
         """Fresh strategy state: gradient, count and largest rendered scale (created lazily), and the scene scale."""

@@ -246,8 +246,10 @@ def test_shrunk_rule_off_by_default_and_checked():
     assert out["pruned"] == 0 and state["max_scale"] is None
     with pytest.raises(ValueError, match="prune_deformed_scale3d must be >= 0"):
         DefaultStrategy(prune_deformed_scale3d=-1.0)
-    with pytest.raises(ValueError, match="prune_deformed_scale3d must be >= 0, got x"):
+    with pytest.raises(ValueError, match="prune_deformed_scale3d must be of type float, got 'x'"):
         DefaultStrategy(prune_deformed_scale3d="x")  # e.g. from JSON
+    with pytest.raises(ValueError, match="refine_every must be >= 1, got 0; max_gaussians must be of type int"):
+        DefaultStrategy(refine_every=0, max_gaussians=2.5)
     on = DefaultStrategy(refine_start_iter=0, refine_every=1, prune_deformed_scale3d=0.01)
     with pytest.raises(Exception, match=r"rendered scales in meta\['scales'\]"):
         on.step_post_backward(params, opts, on.initialize_state(), 1, _info(params, torch.zeros(4)))

@@ -82,6 +82,9 @@ def test_train_dnerf_rejects_unknown_strategy_options(tmp_path, capsys):
     with pytest.raises(SystemExit):
         _bench().main(argv)
     assert "--strategy must be a JSON object with keys among" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _bench().main([*argv[:-1], '{"refine_every": "often"}'])
+    assert "--strategy: DefaultStrategy: refine_every must be of type int" in capsys.readouterr().err
 
 
 def test_psnr_at_interpolates_the_curve():
