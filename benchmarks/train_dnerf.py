@@ -57,18 +57,15 @@ def build_config(
     ``grid_lr`` sets the initial rate of the field's planes, and ``field_lr`` that of its networks; each scales its
     final rate by the same factor. ``strategy_overrides`` replaces fields of the preset's ``DefaultStrategy``.
     """
-    from kgs4d.train import preset, scale_schedule
+    from kgs4d.train import preset, scale_schedule, with_overrides
 
     config = dataclasses.replace(
         preset(preset_name), method=method, device=device, seed=seed, field_precision=field_precision
     )
-    if field_overrides:
-        config = dataclasses.replace(config, field_overrides={**config.field_overrides, **field_overrides})
     strategy_overrides = dict(strategy_overrides or {})
     if max_gaussians is not None:
         strategy_overrides["max_gaussians"] = max_gaussians
-    if strategy_overrides:
-        config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, **strategy_overrides))
+    config = with_overrides(config, field_overrides, strategy_overrides)
     if grid_lr is not None:
         grid = config.optim.grid_schedule.with_init(grid_lr)
         config = dataclasses.replace(config, optim=dataclasses.replace(config.optim, grid=grid))
@@ -167,16 +164,13 @@ def main(argv: list[str] | None = None) -> int:
     for option, rate in (("--grid-lr", args.grid_lr), ("--field-lr", args.field_lr)):
         if rate is not None and not rate > 0:
             parser.error(f"{option} must be a learning rate > 0, got {rate}")
-    if args.strategy is not None:
-        from kgs4d.strategy import DefaultStrategy
-
-        known = {f.name for f in dataclasses.fields(DefaultStrategy)}
-        if not isinstance(args.strategy, dict) or set(args.strategy) - known:
-            parser.error(f"--strategy must be a JSON object with keys among {sorted(known)}, got {args.strategy}")
-        try:
-            DefaultStrategy(**args.strategy)
-        except ValueError as err:
-            parser.error(f"--strategy: {err}")
+    try:
+        build_config(
+            PROTOCOLS[args.preset][0], args.method, None, args.device, args.seed, args.field,
+            strategy_overrides=args.strategy,
+        )  # fmt: skip
+    except ValueError as err:
+        parser.error(str(err))
     if args.threads is not None:
         torch.set_num_threads(args.threads)
     record = run(args)

@@ -44,6 +44,14 @@ def build_parser() -> argparse.ArgumentParser:
         "--prune-deformed-scale3d", type=float, default=None,
         help="prune Gaussians whose rendered largest scale stays below this times the scene scale (0: off)",
     )  # fmt: skip
+    train.add_argument(
+        "--field", type=_json_object, default=None, metavar="JSON",
+        help="options of the method's field, merged over the preset's: '{\"pos_freqs\": 4}'",
+    )  # fmt: skip
+    train.add_argument(
+        "--strategy", type=_json_object, default=None, metavar="JSON",
+        help="densification options (DefaultStrategy fields): '{\"refine_every\": 50}'",
+    )  # fmt: skip
     train.add_argument("--resume", action="store_true", help="continue the run in --out from its checkpoint")
     train.add_argument("--no-eval", action="store_true", help="skip the test-split evaluation at the end")
     for name, kind in _TRAIN_OPTIONS.items():
@@ -74,7 +82,7 @@ def build_parser() -> argparse.ArgumentParser:
 
 
 def _train_config(args: argparse.Namespace) -> Any:
-    from kgs4d.train.presets import optim_preset, preset
+    from kgs4d.train import optim_preset, preset, with_overrides
 
     overrides = {k: getattr(args, k) for k in _TRAIN_OPTIONS if getattr(args, k) is not None}
     if args.optim is not None:
@@ -83,12 +91,22 @@ def _train_config(args: argparse.Namespace) -> Any:
         base = preset(args.preset).coarse_iterations
         overrides["coarse_iterations"] = min(base, overrides["iterations"] // 4)
     config = preset(args.preset, **overrides)
-    strategy = {
-        k: getattr(args, k) for k in ("max_gaussians", "prune_deformed_scale3d") if getattr(args, k) is not None
-    }
-    if strategy:
-        config = dataclasses.replace(config, strategy=dataclasses.replace(config.strategy, **strategy))
-    return config
+    strategy = dict(args.strategy or {})
+    strategy.update(
+        {k: getattr(args, k) for k in ("max_gaussians", "prune_deformed_scale3d") if getattr(args, k) is not None}
+    )
+    return with_overrides(config, args.field, strategy)
+
+
+def _json_object(text: str) -> dict[str, Any]:
+    """A JSON object given on the command line; anything else is a usage error that quotes it."""
+    try:
+        value = json.loads(text)
+    except json.JSONDecodeError as err:
+        raise argparse.ArgumentTypeError(f"not valid JSON ({err}): {text!r}") from err
+    if not isinstance(value, dict):
+        raise argparse.ArgumentTypeError(f"expected a JSON object such as '{{\"key\": 1}}', got {text!r}")
+    return value
 
 
 def _load_data(args: argparse.Namespace, background: str = "white") -> Any:

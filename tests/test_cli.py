@@ -56,6 +56,17 @@ def test_train_eval_render_export_end_to_end(tmp_path, dataset, fakes, capsys):
     assert ply.read_bytes().startswith(b"ply\n")
 
 
+def test_train_takes_field_and_strategy_options_as_json(tmp_path):
+    from kgs4d.cli import _train_config, build_parser
+
+    argv = ["train", "--data", str(tmp_path), "--out", str(tmp_path / "r"), "--method", "hybrid",
+            "--field", '{"pos_freqs": 4}', "--strategy", '{"refine_every": 30, "max_gaussians": 9}',
+            "--max-gaussians", "500"]  # fmt: skip
+    config = _train_config(build_parser().parse_args(argv))
+    assert config.field_overrides["pos_freqs"] == 4 and "hexplane" in config.field_overrides  # merged over SMALL_GRID
+    assert config.strategy.refine_every == 30 and config.strategy.max_gaussians == 500  # the named option wins
+
+
 def test_bad_input_gives_clear_errors(tmp_path, dataset, fakes, capsys):
     assert main(["train", "--data", str(tmp_path), "--out", str(tmp_path / "r")]) == 2
     assert "not a dataset" in capsys.readouterr().err
@@ -77,5 +88,14 @@ def test_bad_input_gives_clear_errors(tmp_path, dataset, fakes, capsys):
     assert "corrupt" in capsys.readouterr().err
     assert main(["export", "--model", str(bad), "--out", str(tmp_path / "x.ply"), "--time", "2"]) == 2
     assert "--time" in capsys.readouterr().err
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--method", "hybrid",
+                 "--field", '{"pos_freqs": "4"}']) == 2  # fmt: skip
+    assert "'pos_freqs' must be of type int" in capsys.readouterr().err
+    assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--strategy", '{"nope": 1}']) == 2
+    assert "strategy: unknown option(s) ['nope']" in capsys.readouterr().err
+    for option, text in (("--field", "[4]"), ("--strategy", "{refine_every: 5}")):
+        with pytest.raises(SystemExit):
+            main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), option, text])
+        assert f"argument {option}:" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         main(["train", "--data", str(dataset), "--out", str(tmp_path), "--preset", "nope"])

@@ -63,7 +63,24 @@ def field_config(name: str, **overrides: Any) -> Any:
     clash = sorted(k for k in set(overrides) & set(fixed) if overrides[k] != fixed[k])
     if clash:
         raise TypeError(f"kgs4d.features.registry: {name!r} fixes {clash} to {[fixed[k] for k in clash]}")
-    return config_cls(**{**overrides, **fixed})
+    default = config_cls()
+    values = {k: _checked_value(name, k, v, getattr(default, k)) for k, v in overrides.items()}
+    return config_cls(**{**values, **fixed})
+
+
+def _checked_value(name: str, key: str, value: Any, default: Any) -> Any:
+    """``value`` in the type of the option's default (a list becomes a tuple, an int a float); TypeError if not."""
+    kind = type(default)
+    if isinstance(default, tuple) and isinstance(value, list | tuple):
+        value = tuple(value)
+    elif kind is float and isinstance(value, int) and not isinstance(value, bool):
+        value = float(value)
+    ok = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
+    if kind in (bool, int, float, str, tuple) and not ok:
+        raise TypeError(
+            f"kgs4d.features.registry: {name!r} option {key!r} must be of type {kind.__name__}, got {value!r}"
+        )
+    return value
 
 
 def make_field(name: str, bounds: _Bounds = None, **overrides: Any) -> DeformationField:

@@ -3,7 +3,15 @@
 from __future__ import annotations
 
 from kgs4d.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, atomic_save, load_checked
-from kgs4d.train.config import LrSchedule, OptimConfig, StrategyConfig, TrainConfig, config_from_dict, config_to_dict
+from kgs4d.train.config import (
+    LrSchedule,
+    OptimConfig,
+    StrategyConfig,
+    TrainConfig,
+    config_from_dict,
+    config_to_dict,
+    with_overrides,
+)
 from kgs4d.train.losses import photometric_loss
 from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians, RasterizeFn, default_rasterize_fn
 from kgs4d.train.presets import OPTIM_PRESETS, PRESETS, optim_preset, preset, scale_schedule
@@ -32,4 +40,5 @@ __all__ = [
     "photometric_loss",
     "preset",
     "scale_schedule",
+    "with_overrides",
 ]

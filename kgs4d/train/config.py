@@ -20,6 +20,7 @@ __all__ = [
     "TrainConfig",
     "config_from_dict",
     "config_to_dict",
+    "with_overrides",
 ]
 
 FIELD_PRECISIONS = {"float32": torch.float32, "bfloat16": torch.bfloat16}
@@ -189,6 +190,40 @@ def config_to_dict(config: TrainConfig) -> dict[str, Any]:
     out = dataclasses.asdict(config)
     out["field_overrides"] = dict(config.field_overrides)
     return out
+
+
+def with_overrides(
+    config: TrainConfig,
+    field_options: Mapping[str, Any] | None = None,
+    strategy_options: Mapping[str, Any] | None = None,
+) -> TrainConfig:
+    """The config with field options merged over its ``field_overrides`` and strategy fields replaced, checked now.
+
+    Args:
+        config: the config (e.g. a preset).
+        field_options: options of the method's field config (``{"pos_freqs": 4}`` for ``hybrid``).
+        strategy_options: fields of :class:`~kgs4d.strategy.DefaultStrategy` (``{"refine_every": 50}``).
+
+    Returns:
+        The new config.
+
+    Raises:
+        ValueError: an option the field or the strategy does not have, or a bad value; the message names it.
+    """
+    from kgs4d.train.setup import check_field_options
+
+    for what, options in (("field", field_options), ("strategy", strategy_options)):
+        if options is not None and not isinstance(options, Mapping):
+            raise ValueError(f"{what} options must be a mapping of option to value, got {options!r}")
+    if field_options:
+        merged = {**config.field_overrides, **field_options}
+        check_field_options(config.method, merged)
+        config = dataclasses.replace(config, field_overrides=merged)
+    if strategy_options:
+        current = {f.name: getattr(config.strategy, f.name) for f in dataclasses.fields(config.strategy)}
+        strategy = _build(DefaultStrategy, {**current, **strategy_options}, "strategy")
+        config = dataclasses.replace(config, strategy=strategy)
+    return config
 
 
 def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:

@@ -12,7 +12,15 @@ import torch
 from kgs4d.data import PointCloud, Scene
 from kgs4d.features.base import DeformationField
 
-__all__ = ["FieldFactory", "InitFn", "default_field_factory", "default_init_fn", "initial_points", "scene_scale"]
+__all__ = [
+    "FieldFactory",
+    "InitFn",
+    "check_field_options",
+    "default_field_factory",
+    "default_init_fn",
+    "initial_points",
+    "scene_scale",
+]
 
 FieldFactory = Callable[[str, tuple[torch.Tensor, torch.Tensor], Mapping[str, Any]], DeformationField | None]
 """``(method, bounds, overrides) -> field`` (``None`` for static Gaussians)."""
@@ -27,12 +35,25 @@ def default_field_factory(
     """Build a field of the registry, :func:`kgs4d.features.make_field`, with a clear error for unknown names."""
     from kgs4d import features
 
+    check_field_options(method, overrides)
+    try:
+        return features.make_field(method, bounds=bounds, **_nested_overrides(features, method, overrides))
+    except TypeError as err:
+        raise ValueError(f"invalid field options for method {method!r}: {err}") from err
+
+
+def check_field_options(method: str, overrides: Mapping[str, Any]) -> None:
+    """Check field options against the method's config without building the field (its grids may be large).
+
+    Raises:
+        ValueError: an unknown method, an option its config does not have, or a mapping for a plain option.
+    """
+    from kgs4d import features
+
     if method not in features.FIELDS:
         raise ValueError(f"unknown method {method!r}; known methods: {sorted(features.FIELDS)}")
     try:
-        return features.make_field(method, bounds=bounds, **_nested_overrides(features, method, overrides))
-    except KeyError as err:
-        raise ValueError(f"unknown method {method!r} ({err})") from err
+        features.field_config(method, **_nested_overrides(features, method, overrides))
     except TypeError as err:
         raise ValueError(f"invalid field options for method {method!r}: {err}") from err
 

@@ -51,6 +51,15 @@ def test_unknown_name_and_options_raise():
         make_field("hybrid-no-spatial", use_spatial=True)
     with pytest.raises(TypeError, match="options: none"):
         make_field("static", depth=2)
+    with pytest.raises(TypeError, match="'feature_dim' must be of type int, got 8.5"):
+        make_field("hybrid", feature_dim=8.5)
+    with pytest.raises(TypeError, match="'use_spatial' must be of type bool, got 0"):
+        make_field("hybrid", use_spatial=0)
+
+
+def test_overrides_take_the_type_of_the_default():
+    config = field_config("hybrid", init_hidden=[32, 16], translation_scale=1)
+    assert config.init_hidden == (32, 16) and isinstance(config.translation_scale, float)
 
 
 def test_parameter_count_by_hand():

@@ -77,14 +77,17 @@ def test_train_dnerf_records_a_curve_and_the_table_reads_it(tmp_path, capsys):
     assert "| tiny | hexplane |" in out and "| mean of 1 | static |" in out and "equal time" in out
 
 
-def test_train_dnerf_rejects_unknown_strategy_options(tmp_path, capsys):
+def test_train_dnerf_rejects_unknown_strategy_and_field_options(tmp_path, capsys):
     argv = ["--data", str(tmp_path), "--scene", "tiny", "--strategy", '{"prune_tiny": 1}']
     with pytest.raises(SystemExit):
         _bench().main(argv)
-    assert "--strategy must be a JSON object with keys among" in capsys.readouterr().err
+    assert "strategy: unknown option(s) ['prune_tiny']" in capsys.readouterr().err
     with pytest.raises(SystemExit):
         _bench().main([*argv[:-1], '{"refine_every": "often"}'])
-    assert "--strategy: DefaultStrategy: refine_every must be of type int" in capsys.readouterr().err
+    assert "DefaultStrategy: refine_every must be of type int" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        _bench().main([*argv[:-2], "--field", '{"pos_freq": 4}'])
+    assert "has no option ['pos_freq']" in capsys.readouterr().err
 
 
 def test_psnr_at_interpolates_the_curve():

@@ -9,6 +9,7 @@ import pytest
 import torch
 
 from kgs4d.export.model_file import gaussians_at, save_model
+from kgs4d.features.base import DeformationField, DeformedGaussians
 from kgs4d.train import TrainConfig
 from kgs4d.train.model import DynamicGaussians
 from kgs4d.train.setup import default_field_factory
@@ -59,6 +60,25 @@ def test_report_matches_a_loop_over_times():
     assert bench.scale_report(model, times, below)["below_at_every_time"] == 1.0
 
 
+class _Stretch(DeformationField):
+    """Positions map to ``2 mu + t``: every offset is stretched by exactly 2."""
+
+    def deform(self, means, quats, scales, t):
+        return DeformedGaussians(means=2.0 * means + t, quats=quats, scales=scales)
+
+
+def test_stretch_is_one_for_the_identity_and_two_for_a_doubling_map():
+    bench = load_benchmark("deformed_scales")
+    model = _model()
+    times, eps = torch.linspace(0, 1, 3), [1e-3, 0.1]
+    report = bench.stretch_report(model, times, eps)  # the heads start at zero: the identity
+    assert report["stretch_eps"] == eps
+    torch.testing.assert_close(torch.tensor(report["stretch_median"]), torch.ones(2), rtol=1e-3, atol=0)
+    doubled = DynamicGaussians(dict(model.splats), _Stretch(), 0)
+    report = bench.stretch_report(doubled, times, eps)
+    torch.testing.assert_close(torch.tensor(report["stretch_p90"]), torch.full((2,), 2.0), rtol=1e-3, atol=0)
+
+
 def test_without_small_drops_what_the_field_shrinks_and_scores_both(tmp_path, capsys):
     from tests.data.dataset_writers import write_dnerf
 
@@ -74,6 +94,7 @@ def test_without_small_drops_what_the_field_shrinks_and_scores_both(tmp_path, ca
     assert bench.main(args) == 0
     row = json.loads(capsys.readouterr().out.strip())
     assert row["below_at_every_time"] == 0.5 and row["median_opacity_below"] < 1e-4
+    assert row["stretch_eps"] == [0.001, 0.01, 0.05] and row["stretch_median"] == pytest.approx([1, 1, 1], rel=1e-2)
     assert row["psnr_all"] == pytest.approx(row["psnr_without_below"], abs=1e-3)  # the tiny ones are transparent
     _shrink_all(model, -50.0)
     shrunk = save_model(model, TrainConfig(method="hexplane", field_overrides=SMALL), BOUNDS, tmp_path / "s.kgs4d")
@@ -96,3 +117,6 @@ def test_bad_arguments_and_static_models_are_named(tmp_path, capsys):
     with pytest.raises(SystemExit):
         bench.main([str(path), "--below", "0"])
     assert "--below must be positive" in capsys.readouterr().err
+    with pytest.raises(SystemExit):
+        bench.main([str(path), "--stretch-eps", "0.01", "-1"])
+    assert "--stretch-eps must be positive" in capsys.readouterr().err

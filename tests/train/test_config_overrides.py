@@ -1,0 +1,40 @@
+import dataclasses
+
+import pytest
+
+from kgs4d.train import preset, with_overrides
+from kgs4d.train.presets import SMALL_GRID
+
+
+def test_field_options_merge_over_the_preset_and_strategy_fields_replace():
+    base = preset("builtin", method="hybrid")
+    cfg = with_overrides(base, {"pos_freqs": 4, "init_hidden": [32]}, {"refine_every": 7, "grow_grad2d": 1e-4})
+    assert cfg.field_overrides == {**SMALL_GRID, "pos_freqs": 4, "init_hidden": [32]}
+    assert cfg.strategy == dataclasses.replace(base.strategy, refine_every=7, grow_grad2d=1e-4)
+    assert with_overrides(base) == base and with_overrides(base, {}, {}) == base
+
+
+@pytest.mark.parametrize(
+    ("field", "strategy", "message"),
+    [
+        ({"width": 3}, None, "has no option \\['width'\\]"),
+        ({"pos_freqs": "4"}, None, "'pos_freqs' must be of type int, got '4'"),
+        ({"use_spatial": 1}, None, "'use_spatial' must be of type bool"),
+        ({"pos_freqs": {"a": 1}}, None, "'pos_freqs' of method 'hybrid' does not take a mapping"),
+        ({"hexplane": {"channels": 3}}, None, "channels"),
+        ([4], None, "field options must be a mapping"),
+        (None, {"prune_tiny": 1}, "unknown option\\(s\\) \\['prune_tiny'\\]"),
+        (None, {"refine_every": 0}, "refine_every must be >= 1"),
+        (None, "often", "strategy options must be a mapping"),
+    ],
+)
+def test_bad_options_are_value_errors_that_name_them(field, strategy, message):
+    with pytest.raises(ValueError, match=message):
+        with_overrides(preset("builtin", method="hybrid"), field, strategy)
+
+
+def test_field_options_are_checked_against_the_method():
+    with pytest.raises(ValueError, match="unknown method 'nope'"):
+        with_overrides(preset("builtin", method="nope"), {"pos_freqs": 4})
+    with pytest.raises(ValueError, match="'hexplane' \\(HexPlaneFieldConfig\\) has no option \\['pos_freqs'\\]"):
+        with_overrides(preset("builtin", method="hexplane"), {"pos_freqs": 4})
