@@ -9,8 +9,15 @@ quantiles of the change of the largest log-scale that the field makes (over all 
 median opacity of the Gaussians below ``--below`` at every time. In classic mode Gaussians that small render as
 the rasterizer's ``eps2d`` blur (0.3 px^2), dots of one pixel or so; pruning and densification only see the
 canonical sizes. In D-NeRF at 400x400 (focal 555.6 px, cameras 4.03 from the origin) 0.002 scene units are
-0.28 px at the origin. With ``--scene`` (a D-NeRF scene folder, read at ``--downscale``), also the test PSNR of
-the model with all its Gaussians and without those below ``--below`` at every time, and the render FPS of both.
+0.28 px at the origin.
+
+Also how much the field stretches small canonical offsets, for each length eps of ``--stretch-eps`` (scene
+units): the median and 90th percentile over Gaussians and times of ``|x_t(mu + eps u) - x_t(mu)| / eps`` for a
+random unit vector u. It is 1 for a rigid motion and larger where the motion varies faster than eps; split
+children of a Gaussian land that much farther apart than they were drawn.
+
+With ``--scene`` (a D-NeRF scene folder, read at ``--downscale``), also the test PSNR of the model with all its
+Gaussians and without those below ``--below`` at every time, and the render FPS of both.
 """
 
 from __future__ import annotations
@@ -49,6 +56,28 @@ def scale_report(model, times: torch.Tensor, below: float) -> dict[str, float | 
     }
 
 
+def stretch_report(model, times: torch.Tensor, eps: list[float], seed: int = 0) -> dict[str, list[float]]:
+    """Median and 90th percentile of the field's stretch of random offsets of each length in ``eps``."""
+    field, splats = model.field, model.splats
+    means, quats, scales = (splats[k].detach() for k in ("means", "quats", "scales"))
+    generator = torch.Generator().manual_seed(seed)
+    medians, p90s = [], []
+    with torch.no_grad():
+        for e in eps:
+            ratios = []
+            for t in times.tolist():
+                tt = torch.full((means.shape[0], 1), t)
+                u = torch.randn(means.shape, generator=generator)
+                u = u / u.norm(dim=-1, keepdim=True)
+                base = field.deform(means, quats, scales, tt).means
+                moved = field.deform(means + e * u, quats, scales, tt).means
+                ratios.append((moved - base).norm(dim=-1) / e)
+            ratio = torch.cat(ratios)
+            medians.append(float(ratio.median()))
+            p90s.append(float(ratio.quantile(0.9)))
+    return {"stretch_eps": list(eps), "stretch_median": medians, "stretch_p90": p90s}
+
+
 def without_small(model, times: torch.Tensor, below: float):
     """The model without the Gaussians whose largest deformed scale is below ``below`` at every time."""
     from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians
@@ -63,12 +92,17 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("models", nargs="+", type=Path, help="model files written by training (model.kgs4d)")
     parser.add_argument("--below", type=float, default=0.002, help="size in scene units")
     parser.add_argument("--times", type=int, default=11, help="evenly spaced times in [0, 1]")
+    parser.add_argument(
+        "--stretch-eps", type=float, nargs="+", default=[0.001, 0.01, 0.05], help="offset lengths in scene units"
+    )
     parser.add_argument("--scene", type=Path, default=None, help="D-NeRF scene folder: also score the test split")
     parser.add_argument("--downscale", type=int, default=2, help="image downscale of --scene")
     parser.add_argument("--threads", type=int, default=None, help="torch CPU threads")
     args = parser.parse_args(argv)
     if args.below <= 0 or args.times < 1:
         parser.error(f"--below must be positive and --times at least 1, got {args.below} and {args.times}")
+    if min(args.stretch_eps) <= 0:
+        parser.error(f"--stretch-eps must be positive lengths, got {args.stretch_eps}")
     if args.threads:
         torch.set_num_threads(args.threads)
     from kgs4d.data import DatasetError, load_dnerf
@@ -90,7 +124,7 @@ def main(argv: list[str] | None = None) -> int:
         if model.field is None or model.field.num_parameters == 0:
             raise SystemExit(f"{path}: the model has no deformation field (method {config.method!r})")
         row = {"model": str(path), "method": config.method, "below": args.below, "times": args.times}
-        row |= scale_report(model, times, args.below)
+        row |= scale_report(model, times, args.below) | stretch_report(model, times, args.stretch_eps)
         if scene is not None:
             for name, scored in (("all", model), ("without_below", without_small(model, times, args.below))):
                 result = evaluate(scored, scene, default_rasterize_fn(), background="white", warmup=1, lpips_net=None)
