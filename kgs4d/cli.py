@@ -46,7 +46,7 @@ def build_parser() -> argparse.ArgumentParser:
     )  # fmt: skip
     train.add_argument(
         "--field", type=_json_object, default=None, metavar="JSON",
-        help="options of the method's field, merged over the preset's: '{\"pos_freqs\": 4}'",
+        help="options of the method's field, merged over the preset's: '{\"time_freqs\": 6}'",
     )  # fmt: skip
     train.add_argument(
         "--strategy", type=_json_object, default=None, metavar="JSON",

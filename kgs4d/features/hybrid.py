@@ -37,7 +37,8 @@ class HybridConfig:
         hexplane: the HexPlane of ``f_init="hexplane"`` (4D-GS's D-NeRF configuration by default).
         init_hidden: hidden widths of the MLP after the HexPlane or the PE.
         num_gaussians: the number of Gaussians for ``f_init="embedding"``.
-        pos_freqs: octaves of PE(p) (spatial module, and ``pe_mlp``).
+        pos_freqs: octaves of PE(p) (spatial module, and ``pe_mlp``); 4 by default. NeRF's 10 make the field
+            vary faster than the Gaussians are spaced: on long runs it shrinks most of them (docs/results.md).
         time_freqs: octaves of PE(t) (adapter); 2 by default, a smooth c_t (docs/features.md gives the measurements).
         module_hidden: hidden width of every MLP of the adapter and the spatial module.
         branch_depths: linear layers per multi-scale branch; the count is N (paper: 3 identical branches).
@@ -65,7 +66,7 @@ class HybridConfig:
     hexplane: HexPlaneConfig = field(default_factory=HexPlaneConfig)
     init_hidden: tuple[int, ...] = (64,)
     num_gaussians: int = 0
-    pos_freqs: int = 10
+    pos_freqs: int = 4
     time_freqs: int = 2
     module_hidden: int = 64
     branch_depths: tuple[int, ...] = (2, 2, 2)

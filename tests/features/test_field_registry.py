@@ -79,7 +79,7 @@ def test_parameter_count_by_hand():
 
     init = planes + mlp(16, 16, d)
     adapter = mlp(1 + 2 * 2, hid, d) + mlp(d, hid, d) + mlp(2 * d, hid, d) + mlp(d, hid, d)
-    spatial = mlp(63, hid, d) + mlp(d, hid, d)
+    spatial = mlp(3 + 3 * 2 * 4, hid, d) + mlp(d, hid, d)  # PE(p) of 4 octaves, input included
     multiscale = 3 * mlp(d, 16, d) + 3 * d
     fusion = mlp(3 * d, 32, 32)
     heads = mlp(32, 16, 3) * 2 + mlp(32, 16, 4)
