@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 from typing import Any
 
@@ -35,7 +36,7 @@ def save_model(
         "format": CHECKPOINT_FORMAT,
         "kgs4d_version": __version__,
         "method": config.method,
-        "field_overrides": dict(config.field_overrides),
+        "field_overrides": _field_options(model, config),
         "bounds": [b.detach().cpu() for b in bounds],
         "sh_degree": model.sh_degree,
         "config": config_to_dict(config),
@@ -44,6 +45,14 @@ def save_model(
     }
     atomic_save(payload, Path(path))
     return Path(path)
+
+
+def _field_options(model: DynamicGaussians, config: TrainConfig) -> dict[str, Any]:
+    """Every option of the field's config when it has one, so that a later change of a default cannot change it."""
+    field_config = getattr(model.field, "config", None)
+    if dataclasses.is_dataclass(field_config) and not isinstance(field_config, type):
+        return dataclasses.asdict(field_config)
+    return dict(config.field_overrides)
 
 
 def load_model(

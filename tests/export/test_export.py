@@ -95,3 +95,34 @@ def test_model_file_errors(tmp_path, tiny_scene, tiny_config, injected):
     trainer.train()
     with pytest.raises(CheckpointError, match="not a kgs4d model"):
         load_model(tmp_path / "checkpoint.pt", field_factory=fake_field_factory)
+
+
+def test_model_file_records_every_field_option(tmp_path, monkeypatch):
+    import kgs4d.features.registry as registry
+    from kgs4d.features import HybridConfig, HybridField
+    from kgs4d.train import TrainConfig
+    from kgs4d.train.model import DynamicGaussians
+    from kgs4d.train.setup import default_field_factory
+
+    small = {"feature_dim": 8, "hexplane": {"feature_dim": 4, "resolution": [6, 6, 6, 4], "multires": [1]},
+             "init_hidden": [8], "module_hidden": 8, "branch_width": 8, "fusion_hidden": 8, "fusion_dim": 8,
+             "head_hidden": 8}  # fmt: skip
+    bounds = (-torch.ones(3), torch.ones(3))
+    n = 5
+    splats = {"means": torch.rand(n, 3), "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(n, 1),
+              "scales": torch.full((n, 3), -3.0), "opacities": torch.zeros(n), "sh0": torch.rand(n, 1, 3),
+              "shN": torch.zeros(n, 0, 3)}  # fmt: skip
+    model = DynamicGaussians(splats, default_field_factory("hybrid", bounds, small), 0)
+    path = save_model(model, TrainConfig(method="hybrid", field_overrides=small), bounds, tmp_path / "m.kgs4d")
+    # a later kgs4d whose default differs still rebuilds the field the file was trained with
+    later = dataclasses.make_dataclass(
+        "LaterHybridConfig", [("pos_freqs", int, dataclasses.field(default=HybridConfig.pos_freqs + 3))],
+        bases=(HybridConfig,), frozen=True,
+    )  # fmt: skip
+    monkeypatch.setitem(registry._REGISTRY, "hybrid", (later, {}, lambda c, b: HybridField(c, b)))
+    assert registry.field_config("hybrid").pos_freqs != model.field.config.pos_freqs
+    loaded, _, _ = load_model(path)
+    assert dataclasses.asdict(loaded.field.config) == dataclasses.asdict(model.field.config)
+    t = torch.full((n, 1), 0.4)
+    args = (splats["means"], splats["quats"], splats["scales"], t)
+    torch.testing.assert_close(loaded.field.deform(*args).means, model.field.deform(*args).means)
