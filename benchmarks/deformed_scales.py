@@ -38,10 +38,12 @@ def largest_log_scales(model, times: torch.Tensor) -> torch.Tensor:
         return model.raw_at(times)["scales"].amax(dim=-1)
 
 
-def scale_report(model, times: torch.Tensor, below: float) -> dict[str, float | int | list[float]]:
-    """The statistics above for one model (a :class:`kgs4d.train.model.DynamicGaussians` with a field)."""
+def scale_report(model, largest: torch.Tensor, below: float) -> dict[str, float | int | list[float]]:
+    """The statistics above for one model (a :class:`kgs4d.train.model.DynamicGaussians` with a field).
+
+    ``largest`` is :func:`largest_log_scales` of the model, [T, N].
+    """
     canonical = model.splats["scales"].detach().amax(dim=-1)  # [N]
-    largest = largest_log_scales(model, times)
     small = largest < math.log(below)
     always = small.all(dim=0)
     change = (largest - canonical).flatten()
@@ -63,13 +65,13 @@ def stretch_report(model, times: torch.Tensor, eps: list[float], seed: int = 0) 
     generator = torch.Generator().manual_seed(seed)
     medians, p90s = [], []
     with torch.no_grad():
+        columns = [torch.full((means.shape[0], 1), t) for t in times.tolist()]
+        bases = [field.deform(means, quats, scales, tt).means for tt in columns]
         for e in eps:
             ratios = []
-            for t in times.tolist():
-                tt = torch.full((means.shape[0], 1), t)
+            for tt, base in zip(columns, bases, strict=True):
                 u = torch.randn(means.shape, generator=generator)
                 u = u / u.norm(dim=-1, keepdim=True)
-                base = field.deform(means, quats, scales, tt).means
                 moved = field.deform(means + e * u, quats, scales, tt).means
                 ratios.append((moved - base).norm(dim=-1) / e)
             ratio = torch.cat(ratios)
@@ -78,11 +80,11 @@ def stretch_report(model, times: torch.Tensor, eps: list[float], seed: int = 0) 
     return {"stretch_eps": list(eps), "stretch_median": medians, "stretch_p90": p90s}
 
 
-def without_small(model, times: torch.Tensor, below: float):
-    """The model without the Gaussians whose largest deformed scale is below ``below`` at every time."""
+def without_small(model, largest: torch.Tensor, below: float):
+    """The model without the Gaussians whose largest deformed scale (``largest``, [T, N]) is below ``below`` always."""
     from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians
 
-    keep = ~(largest_log_scales(model, times) < math.log(below)).all(dim=0)
+    keep = ~(largest < math.log(below)).all(dim=0)
     splats = {k: model.splats[k].detach()[keep] for k in SPLAT_KEYS}
     return DynamicGaussians(splats, model.field, model.sh_degree, model.field_dtype)
 
@@ -124,9 +126,10 @@ def main(argv: list[str] | None = None) -> int:
         if model.field is None or model.field.num_parameters == 0:
             raise SystemExit(f"{path}: the model has no deformation field (method {config.method!r})")
         row = {"model": str(path), "method": config.method, "below": args.below, "times": args.times}
-        row |= scale_report(model, times, args.below) | stretch_report(model, times, args.stretch_eps)
+        largest = largest_log_scales(model, times)
+        row |= scale_report(model, largest, args.below) | stretch_report(model, times, args.stretch_eps)
         if scene is not None:
-            for name, scored in (("all", model), ("without_below", without_small(model, times, args.below))):
+            for name, scored in (("all", model), ("without_below", without_small(model, largest, args.below))):
                 result = evaluate(scored, scene, default_rasterize_fn(), background="white", warmup=1, lpips_net=None)
                 row |= {f"psnr_{name}": result["psnr"], f"fps_{name}": result["fps"]}
         print(json.dumps(row))

@@ -46,7 +46,8 @@ def test_report_matches_a_loop_over_times():
     with torch.no_grad():
         largest = torch.stack([gaussians_at(model, float(t))["scales"].amax(-1) for t in times])  # [T, N]
     below = float(largest[:, 0::2].median().exp())  # a size the large Gaussians cross in time
-    report = bench.scale_report(model, times, below)
+    torch.testing.assert_close(bench.largest_log_scales(model, times), largest)
+    report = bench.scale_report(model, bench.largest_log_scales(model, times), below)
     small = largest < math.log(below)
     canonical = model.splats["scales"].detach().amax(-1)
     assert report["num_gaussians"] == 40
@@ -57,7 +58,7 @@ def test_report_matches_a_loop_over_times():
     expected = (largest - canonical).flatten().quantile(torch.tensor(bench.QUANTILES))
     torch.testing.assert_close(torch.tensor(report["log_scale_change_quantiles"]), expected)
     _shrink_all(model, -50.0)
-    assert bench.scale_report(model, times, below)["below_at_every_time"] == 1.0
+    assert bench.scale_report(model, bench.largest_log_scales(model, times), below)["below_at_every_time"] == 1.0
 
 
 class _Stretch(DeformationField):
@@ -85,7 +86,7 @@ def test_without_small_drops_what_the_field_shrinks_and_scores_both(tmp_path, ca
     bench = load_benchmark("deformed_scales")
     model = _model()
     times = torch.linspace(0, 1, 3)
-    kept = bench.without_small(model, times, 0.002)
+    kept = bench.without_small(model, bench.largest_log_scales(model, times), 0.002)
     assert kept.num_gaussians == 20
     torch.testing.assert_close(kept.splats["means"], model.splats["means"][0::2])
     path = save_model(model, TrainConfig(method="hexplane", field_overrides=SMALL), BOUNDS, tmp_path / "m.kgs4d")
