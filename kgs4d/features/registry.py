@@ -9,6 +9,7 @@ from typing import Any
 import torch
 from kornia.core.exceptions import ValueCheckError
 
+from kgs4d._options import fits_default
 from kgs4d.features.base import DeformationField
 from kgs4d.features.d3dgs import D3DGSConfig, D3DGSField
 from kgs4d.features.hexplane_field import HexPlaneField, HexPlaneFieldConfig
@@ -70,17 +71,13 @@ def field_config(name: str, **overrides: Any) -> Any:
 
 def _checked_value(name: str, key: str, value: Any, default: Any) -> Any:
     """``value`` in the type of the option's default (a list becomes a tuple, an int a float); TypeError if not."""
-    kind = type(default)
-    if isinstance(default, tuple) and isinstance(value, list | tuple):
-        value = tuple(value)
-    elif kind is float and isinstance(value, int) and not isinstance(value, bool):
-        value = float(value)
-    ok = isinstance(value, kind) and (kind is bool or not isinstance(value, bool))
-    if kind in (bool, int, float, str, tuple) and not ok:
+    if not fits_default(value, default):
         raise TypeError(
-            f"kgs4d.features.registry: {name!r} option {key!r} must be of type {kind.__name__}, got {value!r}"
+            f"kgs4d.features.registry: {name!r} option {key!r} must be of type {type(default).__name__}, got {value!r}"
         )
-    return value
+    if isinstance(default, tuple):
+        return tuple(value)
+    return float(value) if isinstance(default, float) else value
 
 
 def make_field(name: str, bounds: _Bounds = None, **overrides: Any) -> DeformationField:

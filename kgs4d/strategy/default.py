@@ -11,12 +11,12 @@ import torch
 from kornia.core.check import KORNIA_CHECK
 from torch import nn
 
+from kgs4d._options import fits_default
 from kgs4d.strategy.ops import Params, duplicate, remove, reset_opa, split
 
 __all__ = ["DefaultStrategy"]
 
 _KEYS = ("means", "quats", "scales", "opacities", "sh0", "shN")
-_FIELD_KINDS: dict[str, Any] = {"float": (int, float), "int": int, "str": str}
 
 
 @dataclass(frozen=True)
@@ -67,10 +67,9 @@ class DefaultStrategy:
         problems = []
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            kinds = _FIELD_KINDS[str(f.type)]
-            if isinstance(value, bool) or not isinstance(value, kinds):
+            if not fits_default(value, f.default):
                 problems.append(f"{f.name} must be of type {f.type}, got {value!r}")
-            elif kinds is not str and not value >= (1 if f.name == "refine_every" else 0):
+            elif not isinstance(value, str) and not value >= (1 if f.name == "refine_every" else 0):
                 problems.append(f"{f.name} must be >= {1 if f.name == 'refine_every' else 0}, got {value}")
         if problems:
             raise ValueError("DefaultStrategy: " + "; ".join(problems))
