@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 from typing import Any
 
 
@@ -20,3 +21,12 @@ def fits_default(value: Any, default: Any) -> bool:
     if kind is tuple:
         return isinstance(value, list | tuple)
     return isinstance(value, kind)
+
+
+def field_default(f: dataclasses.Field) -> Any:
+    """The default of a dataclass field, from ``default`` or ``default_factory``; None when it has neither."""
+    if f.default is not dataclasses.MISSING:
+        return f.default
+    if f.default_factory is not dataclasses.MISSING:
+        return f.default_factory()
+    return None

@@ -1,6 +1,8 @@
+import dataclasses
+
 import pytest
 
-from kgs4d._options import fits_default
+from kgs4d._options import field_default, fits_default
 
 
 @pytest.mark.parametrize(
@@ -22,3 +24,16 @@ from kgs4d._options import fits_default
 )
 def test_a_value_fits_the_type_of_its_default(value, default, fits):
     assert fits_default(value, default) is fits
+
+
+def test_the_default_of_a_field_comes_from_its_default_or_its_factory():
+    @dataclasses.dataclass
+    class Options:
+        plain: float = 0.5
+        made: tuple[int, ...] = dataclasses.field(default_factory=lambda: (1, 2))
+        required: int = dataclasses.field(kw_only=True)
+
+    plain, made, required = dataclasses.fields(Options)
+    assert field_default(plain) == 0.5
+    assert field_default(made) == (1, 2)
+    assert field_default(required) is None

@@ -19,7 +19,7 @@ from kgs4d.features.init_features import EmbeddingInit, HexPlaneInit, PEMLPInit
 from kgs4d.features.mlp import make_mlp
 from kgs4d.features.modules import DynamicFeatureAdapter, MultiScaleIntegration, SpatialRelationModule
 from kgs4d.features.quaternion import compose_rotation, quaternion_multiply
-from kgs4d.features.registry import FIELDS, field_config, make_field
+from kgs4d.features.registry import FIELDS, build_field, field_config, make_field
 from kgs4d.features.static import StaticConfig, StaticField
 
 __all__ = [
@@ -44,6 +44,7 @@ __all__ = [
     "SpatialRelationModule",
     "StaticConfig",
     "StaticField",
+    "build_field",
     "compose_rotation",
     "encoding_dim",
     "field_config",

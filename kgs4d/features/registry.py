@@ -16,7 +16,7 @@ from kgs4d.features.hexplane_field import HexPlaneField, HexPlaneFieldConfig
 from kgs4d.features.hybrid import HybridConfig, HybridField
 from kgs4d.features.static import StaticConfig, StaticField
 
-__all__ = ["FIELDS", "field_config", "make_field"]
+__all__ = ["FIELDS", "build_field", "field_config", "make_field"]
 
 _Bounds = tuple[torch.Tensor, torch.Tensor] | None
 
@@ -96,5 +96,26 @@ def make_field(name: str, bounds: _Bounds = None, **overrides: Any) -> Deformati
         ValueCheckError: unknown name (a ValueError).
         TypeError: unknown or contradicting override.
     """
-    config = field_config(name, **overrides)
-    return _REGISTRY[name][2](config, bounds)
+    return build_field(name, field_config(name, **overrides), bounds)
+
+
+def build_field(name: str, config: Any, bounds: _Bounds = None) -> DeformationField:
+    """Build the field registered as ``name`` from a config that :func:`field_config` made for it.
+
+    Args:
+        name: a name in :data:`FIELDS`.
+        config: the config dataclass of ``name``, with the settings the name fixes.
+        bounds: as in :func:`make_field`.
+
+    Returns:
+        The field, in float32 on the CPU.
+
+    Raises:
+        ValueCheckError: an unknown name, a config of another class, or one that contradicts the name.
+    """
+    if name not in _REGISTRY:
+        raise ValueCheckError(f"kgs4d.features.registry: unknown field {name!r}; known fields: {', '.join(FIELDS)}")
+    config_cls, fixed, builder = _REGISTRY[name]
+    if type(config) is not config_cls or any(getattr(config, k) != v for k, v in fixed.items()):
+        raise ValueCheckError(f"kgs4d.features.registry: {name!r} is built from a {config_cls.__name__} with {fixed}")
+    return builder(config, bounds)

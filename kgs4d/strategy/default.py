@@ -11,7 +11,7 @@ import torch
 from kornia.core.check import KORNIA_CHECK
 from torch import nn
 
-from kgs4d._options import fits_default
+from kgs4d._options import field_default, fits_default
 from kgs4d.strategy.ops import Params, duplicate, remove, reset_opa, split
 
 __all__ = ["DefaultStrategy"]
@@ -67,9 +67,9 @@ class DefaultStrategy:
         problems = []
         for f in dataclasses.fields(self):
             value = getattr(self, f.name)
-            if not fits_default(value, f.default):
+            if not fits_default(value, field_default(f)):
                 problems.append(f"{f.name} must be of type {f.type}, got {value!r}")
-            elif not isinstance(value, str) and not value >= (1 if f.name == "refine_every" else 0):
+            elif isinstance(value, int | float) and not value >= (1 if f.name == "refine_every" else 0):
                 problems.append(f"{f.name} must be >= {1 if f.name == 'refine_every' else 0}, got {value}")
         if problems:
             raise ValueError("DefaultStrategy: " + "; ".join(problems))

@@ -32,18 +32,17 @@ InitFn = Callable[[PointCloud, int, float], dict[str, torch.Tensor]]
 def default_field_factory(
     method: str, bounds: tuple[torch.Tensor, torch.Tensor], overrides: Mapping[str, Any]
 ) -> DeformationField | None:
-    """Build a field of the registry, :func:`kgs4d.features.make_field`, with a clear error for unknown names."""
+    """Build a field of the registry (:func:`kgs4d.features.build_field`), with clear errors for bad options."""
     from kgs4d import features
 
-    check_field_options(method, overrides)
-    try:
-        return features.make_field(method, bounds=bounds, **_nested_overrides(features, method, overrides))
-    except TypeError as err:
-        raise ValueError(f"invalid field options for method {method!r}: {err}") from err
+    return features.build_field(method, check_field_options(method, overrides), bounds)
 
 
-def check_field_options(method: str, overrides: Mapping[str, Any]) -> None:
+def check_field_options(method: str, overrides: Mapping[str, Any]) -> Any:
     """Check field options against the method's config without building the field (its grids may be large).
+
+    Returns:
+        The config that the field is built from (:func:`kgs4d.features.field_config`).
 
     Raises:
         ValueError: an unknown method, an option its config does not have, or a mapping for a plain option.
@@ -53,7 +52,7 @@ def check_field_options(method: str, overrides: Mapping[str, Any]) -> None:
     if method not in features.FIELDS:
         raise ValueError(f"unknown method {method!r}; known methods: {sorted(features.FIELDS)}")
     try:
-        features.field_config(method, **_nested_overrides(features, method, overrides))
+        return features.field_config(method, **_nested_overrides(features, method, overrides))
     except TypeError as err:
         raise ValueError(f"invalid field options for method {method!r}: {err}") from err
 

@@ -2,7 +2,7 @@ import pytest
 from features_testutil import SMALL_HEXPLANE, SMALL_HYBRID
 from kornia.core.exceptions import ValueCheckError
 
-from kgs4d.features import FIELDS, DeformationField, HybridConfig, field_config, make_field
+from kgs4d.features import FIELDS, DeformationField, HybridConfig, build_field, field_config, make_field
 
 
 def test_names():
@@ -55,6 +55,18 @@ def test_unknown_name_and_options_raise():
         make_field("hybrid", feature_dim=8.5)
     with pytest.raises(TypeError, match="'use_spatial' must be of type bool, got 0"):
         make_field("hybrid", use_spatial=0)
+
+
+def test_build_field_takes_the_config_of_its_name_only():
+    config = field_config("hybrid-no-adapter", feature_dim=8)
+    field = build_field("hybrid-no-adapter", config)
+    assert field.config is config and field.adapter is None
+    with pytest.raises(ValueCheckError, match="'hybrid-no-spatial' is built from a HybridConfig"):
+        build_field("hybrid-no-spatial", config)
+    with pytest.raises(ValueCheckError, match="'hexplane' is built from a HexPlaneFieldConfig"):
+        build_field("hexplane", config)
+    with pytest.raises(ValueCheckError, match="unknown field 'nerf'"):
+        build_field("nerf", config)
 
 
 def test_overrides_take_the_type_of_the_default():

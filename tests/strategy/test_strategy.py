@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 from torch import nn
@@ -253,3 +255,13 @@ def test_shrunk_rule_off_by_default_and_checked():
     on = DefaultStrategy(refine_start_iter=0, refine_every=1, prune_deformed_scale3d=0.01)
     with pytest.raises(Exception, match=r"rendered scales in meta\['scales'\]"):
         on.step_post_backward(params, opts, on.initialize_state(), 1, _info(params, torch.zeros(4)))
+
+
+def test_options_with_a_default_factory_are_checked_too():
+    @dataclasses.dataclass(frozen=True)
+    class WithWindows(DefaultStrategy):
+        windows: tuple[int, ...] = dataclasses.field(default_factory=lambda: (100, 200))
+
+    assert WithWindows(windows=[5, 6]).windows == [5, 6]
+    with pytest.raises(ValueError, match="windows must be of type tuple"):
+        WithWindows(windows=7)
