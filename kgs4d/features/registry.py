@@ -51,9 +51,7 @@ def field_config(name: str, **overrides: Any) -> Any:
         TypeError: an override that the config class does not have (the message lists those it has), or one that
             contradicts the name (``use_spatial=True`` for ``hybrid-no-spatial``).
     """
-    if name not in _REGISTRY:
-        raise ValueCheckError(f"kgs4d.features.registry: unknown field {name!r}; known fields: {', '.join(FIELDS)}")
-    config_cls, fixed, _ = _REGISTRY[name]
+    config_cls, fixed, _ = _registered(name)
     known = [f.name for f in dataclasses.fields(config_cls)]
     unknown = sorted(set(overrides) - set(known))
     if unknown:
@@ -67,6 +65,12 @@ def field_config(name: str, **overrides: Any) -> Any:
     default = config_cls()
     values = {k: _checked_value(name, k, v, getattr(default, k)) for k, v in overrides.items()}
     return config_cls(**{**values, **fixed})
+
+
+def _registered(name: str) -> tuple[type, dict[str, Any], Callable[[Any, _Bounds], DeformationField]]:
+    if name not in _REGISTRY:
+        raise ValueCheckError(f"kgs4d.features.registry: unknown field {name!r}; known fields: {', '.join(FIELDS)}")
+    return _REGISTRY[name]
 
 
 def _checked_value(name: str, key: str, value: Any, default: Any) -> Any:
@@ -113,9 +117,7 @@ def build_field(name: str, config: Any, bounds: _Bounds = None) -> DeformationFi
     Raises:
         ValueCheckError: an unknown name, a config of another class, or one that contradicts the name.
     """
-    if name not in _REGISTRY:
-        raise ValueCheckError(f"kgs4d.features.registry: unknown field {name!r}; known fields: {', '.join(FIELDS)}")
-    config_cls, fixed, builder = _REGISTRY[name]
+    config_cls, fixed, builder = _registered(name)
     if type(config) is not config_cls or any(getattr(config, k) != v for k, v in fixed.items()):
         raise ValueCheckError(f"kgs4d.features.registry: {name!r} is built from a {config_cls.__name__} with {fixed}")
     return builder(config, bounds)
