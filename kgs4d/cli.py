@@ -33,8 +33,17 @@ def build_parser() -> argparse.ArgumentParser:
     from kgs4d.train.presets import OPTIM_PRESETS, PRESETS
 
     parser = argparse.ArgumentParser(prog="kgs4d", description="4D Gaussian splatting for dynamic scenes.")
+    common = argparse.ArgumentParser(add_help=False)
+    common.add_argument(
+        "--threads", type=int, default=None,
+        help="CPU threads of torch (default: one per core); on a machine busy with other jobs, the free cores",
+    )  # fmt: skip
     sub = parser.add_subparsers(dest="command", required=True)
-    train = sub.add_parser("train", help="train a method on a dataset")
+
+    def command(name: str, summary: str) -> argparse.ArgumentParser:
+        return sub.add_parser(name, help=summary, parents=[common])
+
+    train = command("train", "train a method on a dataset")
     _add_data_options(train, required=True)
     train.add_argument("--out", type=Path, required=True, help="run folder (log, checkpoint, model, metrics)")
     train.add_argument("--preset", default="builtin", choices=sorted(PRESETS), help="training preset")
@@ -56,12 +65,12 @@ def build_parser() -> argparse.ArgumentParser:
     train.add_argument("--no-eval", action="store_true", help="skip the test-split evaluation at the end")
     for name, kind in _TRAIN_OPTIONS.items():
         train.add_argument("--" + name.replace("_", "-"), type=kind, default=None)
-    ev = sub.add_parser("eval", help="evaluate a trained model on a split")
+    ev = command("eval", "evaluate a trained model on a split")
     ev.add_argument("--model", type=Path, required=True, help="model file (model.kgs4d)")
     _add_data_options(ev, required=True)
     ev.add_argument("--split", default="test", choices=("test", "val", "train"))
     ev.add_argument("--out", type=Path, default=None, help="folder for metrics and renders (default: the model's)")
-    rd = sub.add_parser("render", help="render test views, a circular path, a time or a time sweep")
+    rd = command("render", "render test views, a circular path, a time or a time sweep")
     rd.add_argument("--model", type=Path, required=True)
     _add_data_options(rd, required=True)
     rd.add_argument("--out", type=Path, required=True)
@@ -69,11 +78,11 @@ def build_parser() -> argparse.ArgumentParser:
     rd.add_argument("--time", type=float, default=None, help="fixed time in [0, 1] (default: sweep 0 to 1)")
     rd.add_argument("--frames", type=int, default=36, help="frames of the circular path")
     rd.add_argument("--mp4", action="store_true", help="also write an MP4 (needs imageio-ffmpeg)")
-    ex = sub.add_parser("export", help="export Gaussians to a 3D-GS PLY")
+    ex = command("export", "export Gaussians to a 3D-GS PLY")
     ex.add_argument("--model", type=Path, required=True)
     ex.add_argument("--out", type=Path, required=True, help="PLY file")
     ex.add_argument("--time", type=float, default=None, help="time in [0, 1] (default: canonical Gaussians)")
-    demo = sub.add_parser("demo", help="built-in scene: train hybrid and a baseline, evaluate, render, chart")
+    demo = command("demo", "built-in scene: train hybrid and a baseline, evaluate, render, chart")
     demo.add_argument("--out", type=Path, default=Path("runs/demo"))
     demo.add_argument("--methods", default="hybrid,hexplane", help="comma-separated methods")
     demo.add_argument("--iterations", type=int, default=None)
@@ -216,6 +225,14 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return 0
 
 
+def _set_threads(threads: int) -> None:
+    import torch
+
+    if threads < 1:
+        raise ValueError(f"--threads must be >= 1, got {threads}")
+    torch.set_num_threads(threads)
+
+
 _COMMANDS = {"train": _cmd_train, "eval": _cmd_eval, "render": _cmd_render, "export": _cmd_export, "demo": _cmd_demo}
 
 
@@ -225,6 +242,8 @@ def main(argv: Sequence[str] | None = None) -> int:
 
     args = build_parser().parse_args(argv)
     try:
+        if args.threads is not None:
+            _set_threads(args.threads)
         return _COMMANDS[args.command](args)
     except (ValueError, CheckpointError, FileNotFoundError, NotADirectoryError) as err:
         print(f"kgs4d {args.command}: error: {err}", file=sys.stderr)

@@ -3,6 +3,7 @@ from __future__ import annotations
 import json
 
 import pytest
+import torch
 
 import kgs4d.export.model_file as model_file
 import kgs4d.train as train_pkg
@@ -65,6 +66,20 @@ def test_train_takes_field_and_strategy_options_as_json(tmp_path):
     config = _train_config(build_parser().parse_args(argv))
     assert config.field_overrides["pos_freqs"] == 4 and "hexplane" in config.field_overrides  # merged over SMALL_GRID
     assert config.strategy.refine_every == 30 and config.strategy.max_gaussians == 500  # the named option wins
+
+
+def test_threads_option_sets_torch_threads_on_every_command(tmp_path, capsys):
+    before = torch.get_num_threads()
+    try:
+        torch.set_num_threads(2)
+        missing = str(tmp_path / "missing.kgs4d")
+        assert main(["export", "--threads", "1", "--model", missing, "--out", str(tmp_path / "x.ply")]) == 2
+        assert torch.get_num_threads() == 1
+        assert main(["demo", "--threads", "0", "--out", str(tmp_path / "d")]) == 2
+        assert "--threads must be >= 1, got 0" in capsys.readouterr().err
+        assert not (tmp_path / "d").exists()
+    finally:
+        torch.set_num_threads(before)
 
 
 def test_bad_input_gives_clear_errors(tmp_path, dataset, fakes, capsys):
