@@ -19,9 +19,10 @@ from kgs4d.features.static import StaticConfig, StaticField
 __all__ = ["FIELDS", "build_field", "field_config", "make_field"]
 
 _Bounds = tuple[torch.Tensor, torch.Tensor] | None
+_Entry = tuple[type, dict[str, Any], Callable[[Any, _Bounds], DeformationField]]
 
 # name -> (config class, fixed settings of the name, builder from (config, bounds))
-_REGISTRY: dict[str, tuple[type, dict[str, Any], Callable[[Any, _Bounds], DeformationField]]] = {
+_REGISTRY: dict[str, _Entry] = {
     "static": (StaticConfig, {}, lambda c, b: StaticField(c)),
     "mlp": (D3DGSConfig, {}, lambda c, b: D3DGSField(c)),
     "hexplane": (HexPlaneFieldConfig, {}, lambda c, b: HexPlaneField(c, b)),
@@ -67,7 +68,7 @@ def field_config(name: str, **overrides: Any) -> Any:
     return config_cls(**{**values, **fixed})
 
 
-def _registered(name: str) -> tuple[type, dict[str, Any], Callable[[Any, _Bounds], DeformationField]]:
+def _registered(name: str) -> _Entry:
     if name not in _REGISTRY:
         raise ValueCheckError(f"kgs4d.features.registry: unknown field {name!r}; known fields: {', '.join(FIELDS)}")
     return _REGISTRY[name]
