@@ -69,6 +69,12 @@ def test_train_takes_field_and_strategy_options_as_json(tmp_path):
 
 
 def test_threads_option_sets_torch_threads_on_every_command(tmp_path, capsys):
+    from kgs4d.cli import _COMMANDS, build_parser
+
+    data, model, out = ("--data", str(tmp_path)), ("--model", "m.kgs4d"), ("--out", str(tmp_path / "o"))
+    required = {"train": data + out, "eval": model + data, "render": model + data + out, "export": model + out}
+    for name in _COMMANDS:
+        assert build_parser().parse_args([name, "--threads", "3", *required.get(name, ())]).threads == 3
     before = torch.get_num_threads()
     try:
         torch.set_num_threads(2)
