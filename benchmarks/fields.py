@@ -25,7 +25,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import platform
 import resource
 import statistics
 import subprocess
@@ -41,6 +40,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from kgs4d.features import FIELDS, make_field  # noqa: E402
 from kgs4d.train.config import FIELD_PRECISIONS  # noqa: E402
 from kgs4d.train.model import field_autocast  # noqa: E402
+from kgs4d.train.resources import machine_info  # noqa: E402
 
 BASELINE = "hexplane"
 
@@ -165,16 +165,7 @@ def _cpu_peak_mib(name: str, n: int, args) -> float:
 
 
 def _machine(device: torch.device, dtype: torch.dtype, peak_size: int) -> dict:
-    info = {
-        "platform": platform.platform(),
-        "processor": platform.processor() or platform.machine(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "cpu_count": torch.get_num_threads(),
-        "device": str(device),
-    }
-    if device.type == "cuda":
-        info["gpu"] = torch.cuda.get_device_name(device)
+    info = {**machine_info(device), "device": str(device)}
     info["peak_matmul_gflops"] = _peak_matmul_gflops(device, dtype, peak_size)
     return info
 

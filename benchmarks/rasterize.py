@@ -16,7 +16,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import resource
 import statistics
 import subprocess
@@ -38,6 +37,7 @@ from kgs4d.rasterize import (  # noqa: E402
     rasterization,
     rasterize_to_pixels,
 )
+from kgs4d.train.resources import machine_info  # noqa: E402
 
 SIZES = ["10k@256", "10k@800", "100k@256", "100k@800", "1M@256", "1M@800"]
 TILE = [8]  # tile size of this process (set from --tile-size)
@@ -159,15 +159,7 @@ def run_config(size: str, runs: int) -> dict:
 
 
 def machine() -> dict:
-    return {
-        "platform": platform.platform(),
-        "processor": platform.processor(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "threads": torch.get_num_threads(),
-        "tile_size": TILE[0],
-        "cpu_count": os.cpu_count(),
-    }
+    return {**machine_info(), "tile_size": TILE[0]}
 
 
 def main() -> None:

@@ -13,8 +13,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import json
-import os
-import platform
 import sys
 import time
 from pathlib import Path
@@ -23,19 +21,6 @@ import torch
 
 PROTOCOLS = {"cpu": ("dnerf-cpu", 2), "cpu-long": ("dnerf-cpu-long", 2), "gpu": ("dnerf", 1)}
 """``--preset`` -> (training preset, image downscale)."""
-
-
-def machine() -> dict:
-    info = {
-        "platform": platform.platform(),
-        "python": platform.python_version(),
-        "torch": torch.__version__,
-        "cpu_count": os.cpu_count(),
-        "torch_threads": torch.get_num_threads(),
-    }
-    if torch.cuda.is_available():
-        info["cuda_device"] = torch.cuda.get_device_name(0)
-    return info
 
 
 def build_config(
@@ -123,7 +108,6 @@ def run(args: argparse.Namespace) -> dict:
         **summary,
         **result,
         "config": config_to_dict(config),
-        "machine": machine(),
     }
     write_report(record, out)
     return record

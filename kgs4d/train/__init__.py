@@ -15,6 +15,7 @@ from kgs4d.train.config import (
 from kgs4d.train.losses import photometric_loss
 from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians, RasterizeFn, default_rasterize_fn
 from kgs4d.train.presets import OPTIM_PRESETS, PRESETS, optim_preset, preset, scale_schedule
+from kgs4d.train.resources import machine_info, peak_memory
 from kgs4d.train.trainer import Trainer, frame_batch
 
 __all__ = [
@@ -36,7 +37,9 @@ __all__ = [
     "default_rasterize_fn",
     "frame_batch",
     "load_checked",
+    "machine_info",
     "optim_preset",
+    "peak_memory",
     "photometric_loss",
     "preset",
     "scale_schedule",

@@ -122,8 +122,9 @@ class TrainConfig:
         checkpoint_every: steps between checkpoints (0: only at the end and on interruption).
         device: device to train on (``"cpu"``, ``"cuda"``, ...).
         field_precision: ``"float32"``, or ``"bfloat16"`` to run the field's linear layers under
-            ``torch.autocast`` (faster where the hardware has bf16 matrix units: CPUs with AMX, recent GPUs). The
-            Gaussians, the renderer and the loss stay float32 (docs/training.md gives the measured cost in PSNR).
+            ``torch.autocast`` (faster where the hardware has bf16 matrix units: CPUs with AMX, recent GPUs; slower
+            on other CPUs, where the trainer warns). The Gaussians, the renderer and the loss stay float32
+            (docs/training.md gives the measured cost in PSNR and time).
     """
 
     method: str = "hybrid"

@@ -1,13 +1,21 @@
-"""Resource accounting of a run: peak memory of the process and of the accelerator."""
+"""Resource accounting of a run: peak memory of the process and of the accelerator, and the machine it ran on."""
 
 from __future__ import annotations
 
+import os
+import platform
 import resource
 import sys
+from pathlib import Path
 
 import torch
 
-__all__ = ["peak_memory"]
+__all__ = ["MATMUL_FLAGS", "machine_info", "peak_memory", "slow_bfloat16_reason"]
+
+MATMUL_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16")
+"""CPU flags that set the speed of float32 and bfloat16 matrix products (bfloat16 is fast only with AMX)."""
+
+_CPUINFO = Path("/proc/cpuinfo")
 
 
 def peak_memory(device: torch.device) -> dict[str, float | None]:
@@ -25,3 +33,76 @@ def peak_memory(device: torch.device) -> dict[str, float | None]:
     if device.type == "cuda" and torch.cuda.is_available():
         cuda = torch.cuda.max_memory_allocated(device) / (1024.0 * 1024.0)
     return {"peak_rss_mb": rss_mb, "cuda_max_allocated_mb": cuda}
+
+
+def machine_info(device: torch.device | None = None, cpuinfo: Path = _CPUINFO) -> dict[str, object]:
+    """What a run's times depend on: the CPU model and its vector unit, the cores and threads, the versions, the GPU.
+
+    Two machines with the same core count can differ twofold in speed (docs/evaluation.md), so every run records it.
+
+    Args:
+        device: the training device; a CUDA device adds its name.
+        cpuinfo: where Linux describes the CPU; elsewhere (or unreadable) :func:`platform.processor` is used.
+
+    Returns:
+        ``platform``, ``processor`` (the model name), ``cpu_capability`` (the widest vector instructions torch
+        uses: ``"AVX2"``, ``"AVX512"``, ...), ``cpu_flags`` (those of :data:`MATMUL_FLAGS` the CPU has; empty
+        where the flags are unknown), ``cpu_count``, ``torch_threads``, ``python``, ``torch``, and
+        ``cuda_device`` for a CUDA device.
+    """
+    cpu = _first_cpu(cpuinfo)
+    info: dict[str, object] = {
+        "platform": platform.platform(),
+        "processor": cpu.get("model name") or platform.processor() or platform.machine(),
+        "cpu_capability": torch.backends.cpu.get_cpu_capability(),
+        "cpu_flags": _matmul_flags(cpu),
+        "cpu_count": os.cpu_count(),
+        "torch_threads": torch.get_num_threads(),
+        "python": platform.python_version(),
+        "torch": torch.__version__,
+    }
+    if device is not None and device.type == "cuda" and torch.cuda.is_available():
+        info["cuda_device"] = torch.cuda.get_device_name(device)
+    return info
+
+
+def slow_bfloat16_reason(device: torch.device, cpuinfo: Path = _CPUINFO) -> str | None:
+    """Why bfloat16 matrix products would be slower than float32 here, or None when they should not be.
+
+    A CPU without AMX or AVX512-BF16 emulates them: the hybrid field's forward and backward took 1.9x as long in
+    bfloat16 as in float32 on such a CPU (docs/training.md). Unknown flags give None.
+
+    Args:
+        device: the device the products run on; only a CPU can be flagged.
+        cpuinfo: as in :func:`machine_info`.
+
+    Returns:
+        The reason, or None.
+    """
+    flags = _matmul_flags(_first_cpu(cpuinfo))
+    if device.type != "cpu" or not flags or {"amx_bf16", "avx512_bf16"} & set(flags):
+        return None
+    return f"this CPU has no AMX or AVX512-BF16 (flags: {', '.join(flags)}), so bfloat16 is emulated"
+
+
+def _first_cpu(cpuinfo: Path) -> dict[str, str]:
+    """The fields of the first processor of a /proc/cpuinfo-style file; empty when it cannot be read."""
+    try:
+        text = cpuinfo.read_text()
+    except OSError:
+        return {}
+    fields: dict[str, str] = {}
+    for line in text.splitlines():
+        if not line.strip():
+            if fields:
+                break
+            continue
+        key, _, value = line.partition(":")
+        fields[key.strip()] = value.strip()
+    return fields
+
+
+def _matmul_flags(cpu: dict[str, str]) -> list[str]:
+    """The flags of :data:`MATMUL_FLAGS` in a processor's ``flags`` field, in that order."""
+    present = set(cpu.get("flags", "").split())
+    return [f for f in MATMUL_FLAGS if f in present]

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import time
+import warnings
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -17,7 +18,7 @@ from kgs4d.train.losses import photometric_loss
 from kgs4d.train.model import DynamicGaussians, RasterizeFn, default_rasterize_fn
 from kgs4d.train.optim import make_field_optimizer, make_splat_optimizers, set_learning_rates
 from kgs4d.train.progress import JsonlLog, ProgressBar
-from kgs4d.train.resources import peak_memory
+from kgs4d.train.resources import machine_info, peak_memory, slow_bfloat16_reason
 from kgs4d.train.sampler import ViewSampler
 from kgs4d.train.setup import (
     FieldFactory,
@@ -92,6 +93,9 @@ class Trainer:
             self.config = config
             field = self.field_factory(config.method, scene.bounds, config.field_overrides)
         field_dtype = FIELD_PRECISIONS[config.field_precision]
+        slow = slow_bfloat16_reason(self.device) if field_dtype == torch.bfloat16 else None
+        if slow:
+            warnings.warn(f"field_precision='bfloat16' will likely train slower than float32: {slow}", stacklevel=2)
         self.model = DynamicGaussians(splats, field, config.sh_degree, field_dtype).to(self.device)
         self.scene_scale = scene_scale(scene)
         self._build_optimizers()
@@ -253,7 +257,7 @@ class Trainer:
             self.log.write(record)
 
     def summary(self) -> dict[str, Any]:
-        """Time, memory, model size and Gaussian count of the run so far."""
+        """Time, memory, model size and Gaussian count of the run so far, and the machine (:func:`machine_info`)."""
         return {
             "step": self.step,
             "train_time_s": self.elapsed_s,
@@ -262,6 +266,7 @@ class Trainer:
             "model_mb": self.model.nbytes() / 1e6,
             "skipped_steps": self.skipped_steps,
             **peak_memory(self.device),
+            "machine": machine_info(self.device),
         }
 
     def save_checkpoint(self, path: Path | None = None) -> Path | None:

@@ -41,6 +41,7 @@ def test_real_field_densifies_resumes_and_exports(tmp_path, tiny_scene, tiny_con
         assert all(torch.equal(a[k], b[k]) for k in a)
 
 
+@pytest.mark.filterwarnings("ignore:field_precision=.bfloat16. will likely train slower")
 def test_bfloat16_field_trains_and_loads_back_with_its_precision(tmp_path, tiny_scene, tiny_config):
     cfg = dataclasses.replace(
         tiny_config, method="hybrid", field_overrides=SMALL_HYBRID, iterations=10, field_precision="bfloat16"

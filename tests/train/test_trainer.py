@@ -33,6 +33,7 @@ def test_training_improves_fit_and_logs(tmp_path, tiny_scene, tiny_config, injec
     assert summary["num_gaussians"] <= tiny_config.strategy.max_gaussians
     assert summary["num_gaussians"] != 100  # densification did something
     assert summary["model_bytes"] > 0 and summary["peak_rss_mb"] > 0
+    assert summary["machine"]["torch_threads"] == torch.get_num_threads() == records[-1]["machine"]["torch_threads"]
     assert "psnr" in stream.getvalue() and "it_s" in stream.getvalue()
     assert (tmp_path / "checkpoint.pt").is_file()
 
