@@ -28,7 +28,7 @@ __all__ = ["DemoConfig", "run_demo", "train_method"]
 
 @dataclass(frozen=True)
 class DemoConfig:
-    """Settings of the demo (sized to finish in a few minutes on a 2-core CPU).
+    """Settings of the demo (sized to finish in under 5 minutes on a 2-core CPU, docs/evaluation.md).
 
     Attributes:
         methods: the fields compared (the first is the paper's).
@@ -47,7 +47,7 @@ class DemoConfig:
     resolution: int = 48
     n_train: int = 40
     n_test: int = 6
-    iterations: int = 1500
+    iterations: int = 1200
     init_points: int = 500
     max_gaussians: int = 2000
     chart_points: int = 4
