@@ -69,7 +69,7 @@ def machine_info(device: torch.device | None = None, cpuinfo: Path = _CPUINFO) -
 def slow_bfloat16_reason(device: torch.device, cpuinfo: Path = _CPUINFO) -> str | None:
     """Why bfloat16 matrix products would be slower than float32 here, or None when they should not be.
 
-    A CPU without AMX or AVX512-BF16 emulates them: the hybrid field's forward and backward took 1.9x as long in
+    A CPU without AMX or AVX512-BF16 emulates them: the hybrid field's forward and backward took 1.96x as long in
     bfloat16 as in float32 on such a CPU (docs/training.md). Unknown flags give None.
 
     Args:
