@@ -35,7 +35,7 @@ class DefaultStrategy:
     the ones with the highest mean gradient are grown (each clone or split adds one Gaussian).
 
     Attributes:
-        prune_opa: opacity below which Gaussians are pruned.
+        prune_opa: opacity below which Gaussians are pruned; in (0, 0.5) when opacities are reset.
         grow_grad2d: mean view-space gradient above which Gaussians grow.
         grow_scale3d: clone / split threshold on the largest scale, times the scene scale.
         prune_scale3d: largest scale (times scene scale) above which Gaussians are pruned after a reset.
@@ -71,6 +71,10 @@ class DefaultStrategy:
                 problems.append(f"{f.name} must be of type {f.type}, got {value!r}")
             elif isinstance(value, int | float) and not value >= (1 if f.name == "refine_every" else 0):
                 problems.append(f"{f.name} must be >= {1 if f.name == 'refine_every' else 0}, got {value}")
+        if not problems and self.reset_every > 0 and not 0 < self.prune_opa < 0.5:
+            problems.append(  # a reset clamps opacities to 2 * prune_opa: 0 kills every Gaussian, >= 1 is NaN
+                f"prune_opa must be in (0, 0.5) when opacities are reset (reset_every > 0), got {self.prune_opa}"
+            )
         if problems:
             raise ValueError("DefaultStrategy: " + "; ".join(problems))
 

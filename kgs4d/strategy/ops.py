@@ -18,6 +18,7 @@ from collections.abc import Callable, Iterable, Mapping, MutableMapping
 from typing import Any
 
 import torch
+from kornia.core.check import KORNIA_CHECK
 from kornia.geometry.conversions import quaternion_to_rotation_matrix
 from torch import nn
 
@@ -180,6 +181,7 @@ def reset_opa(params: Params, optimizers: Optimizers, value: float) -> None:
         optimizers: their optimisers.
         value: the largest opacity after the reset, in (0, 1).
     """
+    KORNIA_CHECK(0 < value < 1, f"reset_opa: the largest opacity must be in (0, 1), got {value}")
     old = params["opacities"]
     logit = torch.logit(torch.tensor(value, dtype=old.dtype, device=old.device))
     n = old.shape[0]

@@ -94,6 +94,16 @@ def test_reset_opa_clamps_and_zeroes_moments():
     reset_opa(params, opts, value=0.01)
     assert torch.all(torch.sigmoid(params["opacities"].data) <= 0.01 + 1e-6)
     assert torch.all(_exp_avg(opts, "opacities", params) == 0)
+    for bad in (0.0, 1.0):  # logit -inf (every Gaussian transparent for good) and NaN
+        with pytest.raises(Exception, match="must be in \\(0, 1\\)"):
+            reset_opa(params, opts, value=bad)
+
+
+def test_prune_opa_that_a_reset_would_turn_into_zero_or_nan_is_refused():
+    for bad in (0.0, 0.5, 0.6):
+        with pytest.raises(ValueError, match=r"prune_opa must be in \(0, 0.5\) when opacities are reset"):
+            DefaultStrategy(prune_opa=bad, reset_every=3000)
+    assert DefaultStrategy(prune_opa=0.0, reset_every=0).prune_opa == 0.0  # no reset: pruning nothing is fine
 
 
 def _info(params, grad_scale, visible=None):
