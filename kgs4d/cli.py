@@ -144,7 +144,9 @@ def _cmd_train(args: argparse.Namespace) -> int:
     try:
         summary = trainer.train()
     except KeyboardInterrupt:
-        print(f"\ninterrupted at step {trainer.step}; checkpoint {ckpt}; continue with --resume", file=sys.stderr)
+        at = trainer.checkpoint_step
+        where = f"checkpoint {ckpt} at step {at}; continue with --resume" if at is not None else "no checkpoint"
+        print(f"\ninterrupted at step {trainer.step}; {where}", file=sys.stderr)
         return 130
     model_path = save_model(trainer.model, trainer.config, scene.bounds, args.out / "model.kgs4d")
     result: dict[str, Any] = {"method": trainer.config.method, **summary}

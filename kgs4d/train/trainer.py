@@ -14,6 +14,7 @@ import torch
 from kgs4d.data import Frame, Scene, background_color, frame_pixels
 from kgs4d.eval.metrics import psnr
 from kgs4d.train.config import FIELD_PRECISIONS, TrainConfig
+from kgs4d.train.interrupt import deferred_interrupt
 from kgs4d.train.losses import photometric_loss
 from kgs4d.train.model import DynamicGaussians, RasterizeFn, default_rasterize_fn
 from kgs4d.train.optim import make_field_optimizer, make_splat_optimizers, set_learning_rates
@@ -106,6 +107,8 @@ class Trainer:
         self.step = 0
         self.elapsed_s = 0.0
         self.skipped_steps = 0
+        self.checkpoint_step: int | None = None
+        """The step of the last checkpoint this trainer wrote to :attr:`checkpoint_path` (or resumed from)."""
         self.stream = stream
         self.log = JsonlLog(self.out_dir / "train_log.jsonl") if self.out_dir is not None else None
         self._pixels: dict[int, torch.Tensor] = {}
@@ -209,6 +212,10 @@ class Trainer:
     def train(self, until: int | None = None) -> dict[str, Any]:
         """Run steps until ``until`` (default: the configured iterations); checkpoint on schedule and on Ctrl-C.
 
+        A Ctrl-C lets the running step finish, then writes the checkpoint and raises ``KeyboardInterrupt``, so the
+        checkpoint always holds whole steps. A second Ctrl-C, or a ``KeyboardInterrupt`` raised inside a step,
+        stops at once and writes nothing: the last checkpoint on disk (:attr:`checkpoint_step`) stays as it was.
+
         Args:
             until: step to stop at.
 
@@ -218,35 +225,43 @@ class Trainer:
         stop = self.config.iterations if until is None else min(until, self.config.iterations)
         bar = ProgressBar(self.config.iterations, self.stream)
         window_t, window_n = time.perf_counter(), 0
-        try:
-            while self.step < stop:
-                t0 = time.perf_counter()
-                record = self.train_step()
-                self.elapsed_s += time.perf_counter() - t0
-                window_n += 1
-                if self.step % self.config.log_every == 0 or self.step == stop:
-                    now = time.perf_counter()
-                    record.update(
-                        num_gaussians=self.model.num_gaussians, it_s=window_n / max(now - window_t, 1e-9),
-                        elapsed_s=self.elapsed_s,
-                    )  # fmt: skip
-                    window_t, window_n = now, 0
-                    self._report(bar, record)
-                every = self.config.checkpoint_every
-                if every > 0 and self.step % every == 0 and self.step < stop:
-                    self.save_checkpoint()
-        except KeyboardInterrupt:
+        with deferred_interrupt() as interrupt:
+            try:
+                while self.step < stop and not interrupt.requested:
+                    t0 = time.perf_counter()
+                    record = self.train_step()
+                    self.elapsed_s += time.perf_counter() - t0
+                    window_n += 1
+                    if self.step % self.config.log_every == 0 or self.step == stop:
+                        now = time.perf_counter()
+                        record.update(
+                            num_gaussians=self.model.num_gaussians, it_s=window_n / max(now - window_t, 1e-9),
+                            elapsed_s=self.elapsed_s,
+                        )  # fmt: skip
+                        window_t, window_n = now, 0
+                        self._report(bar, record)
+                    every = self.config.checkpoint_every
+                    if every > 0 and self.step % every == 0 and self.step < stop:
+                        self.save_checkpoint()
+            except KeyboardInterrupt:
+                bar.close()
+                self._log_interrupt()
+                raise
+        if interrupt.requested:
             bar.close()
             self.save_checkpoint()
-            if self.log is not None:
-                self.log.write({"event": "interrupted", "step": self.step})
-            raise
+            self._log_interrupt()
+            raise KeyboardInterrupt
         bar.close()
         self.save_checkpoint()
         summary = self.summary()
         if self.log is not None:
             self.log.write({"event": "done" if self.step >= self.config.iterations else "paused", **summary})
         return summary
+
+    def _log_interrupt(self) -> None:
+        if self.log is not None:
+            self.log.write({"event": "interrupted", "step": self.step, "checkpoint_step": self.checkpoint_step})
 
     def _report(self, bar: ProgressBar, record: dict[str, Any]) -> None:
         bar.update(
@@ -279,6 +294,8 @@ class Trainer:
         from kgs4d.train.checkpoint import atomic_save
 
         atomic_save(checkpoint_payload(self), target)
+        if target == self.checkpoint_path:
+            self.checkpoint_step = self.step
         return target
 
     @classmethod
@@ -309,4 +326,5 @@ class Trainer:
             config = dataclasses.replace(config, iterations=iterations)
         trainer = cls(scene, config, out_dir or Path(path).parent, **kwargs)
         restore_state(trainer, payload)
+        trainer.checkpoint_step = trainer.step
         return trainer

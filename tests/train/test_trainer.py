@@ -2,11 +2,14 @@ from __future__ import annotations
 
 import dataclasses
 import io
+import signal
+import threading
 
 import pytest
 import torch
 
 from kgs4d.train import CheckpointError, LrSchedule, OptimConfig, TrainConfig, Trainer, atomic_save, preset
+from kgs4d.train.interrupt import deferred_interrupt
 from tests.train.fake_raster import fake_rasterization
 
 
@@ -111,21 +114,81 @@ def test_non_finite_steps_are_skipped_and_logged(tmp_path, tiny_scene, tiny_conf
     assert reasons == ["non-finite loss", "non-finite loss"] or "non-finite gradient" in reasons
 
 
-def test_ctrl_c_writes_checkpoint(tmp_path, tiny_scene, tiny_config, injected):
+def _interrupt_at_call(n: int, action):
     calls = {"n": 0}
 
-    def interrupted(*args, **kwargs):
+    def rasterize(*args, **kwargs):
         calls["n"] += 1
-        if calls["n"] == 7:
-            raise KeyboardInterrupt
+        if calls["n"] == n:
+            action()
         return fake_rasterization(*args, **kwargs)
 
-    trainer = Trainer(tiny_scene, tiny_config, tmp_path, **{**injected, "rasterize_fn": interrupted})
+    return rasterize
+
+
+def _raise_keyboard_interrupt():
+    raise KeyboardInterrupt
+
+
+def test_ctrl_c_finishes_the_step_then_checkpoints(tmp_path, tiny_scene, tiny_config, injected):
+    cfg = dataclasses.replace(tiny_config, batch_size=2, background="random")
+    full = Trainer(tiny_scene, cfg, tmp_path / "full", **injected)
+    full.train()
+    ctrl_c = _interrupt_at_call(7, lambda: signal.raise_signal(signal.SIGINT))  # during step 7's render
+    trainer = Trainer(tiny_scene, cfg, tmp_path / "part", **{**injected, "rasterize_fn": ctrl_c})
     with pytest.raises(KeyboardInterrupt):
         trainer.train()
-    resumed = Trainer.resume(tmp_path / "checkpoint.pt", tiny_scene, **injected)
-    assert resumed.step == 6
-    assert any(r.get("event") == "interrupted" for r in resumed.log.read())
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler  # put back
+    assert trainer.step == trainer.checkpoint_step == 7
+    resumed = Trainer.resume(tmp_path / "part" / "checkpoint.pt", tiny_scene, **injected)
+    assert resumed.step == 7
+    assert [r for r in resumed.log.read() if r.get("event") == "interrupted"] == [
+        {"event": "interrupted", "step": 7, "checkpoint_step": 7}
+    ]
+    resumed.train()
+    a, b = _params(full), _params(resumed)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_an_interrupt_inside_a_step_keeps_the_last_checkpoint(tmp_path, tiny_scene, tiny_config, injected):
+    cfg = dataclasses.replace(tiny_config, checkpoint_every=5)
+    full = Trainer(tiny_scene, cfg, tmp_path / "full", **injected)
+    full.train()
+    stop = _interrupt_at_call(8, _raise_keyboard_interrupt)  # a second Ctrl-C, or one from the code itself
+    trainer = Trainer(tiny_scene, cfg, tmp_path / "part", **{**injected, "rasterize_fn": stop})
+    with pytest.raises(KeyboardInterrupt):
+        trainer.train()
+    assert (trainer.step, trainer.checkpoint_step) == (7, 5)  # step 8 was half done: not saved
+    resumed = Trainer.resume(tmp_path / "part" / "checkpoint.pt", tiny_scene, **injected)
+    assert resumed.step == 5
+    resumed.train()
+    a, b = _params(full), _params(resumed)
+    for k in a:
+        assert torch.equal(a[k], b[k]), k
+
+
+def test_a_second_ctrl_c_interrupts_at_once():
+    with deferred_interrupt() as interrupt:
+        signal.raise_signal(signal.SIGINT)
+        assert interrupt.requested
+        with pytest.raises(KeyboardInterrupt):
+            signal.raise_signal(signal.SIGINT)
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+
+
+def test_deferred_interrupt_outside_the_main_thread_installs_nothing():
+    seen = {}
+
+    def worker():
+        with deferred_interrupt() as interrupt:
+            seen["requested"] = interrupt.requested
+
+    thread = threading.Thread(target=worker)
+    thread.start()
+    thread.join()
+    assert seen == {"requested": False}
+    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
 
 
 def test_bad_checkpoints_give_clear_errors(tmp_path, tiny_scene, tiny_config, injected):
