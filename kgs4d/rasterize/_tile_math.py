@@ -7,8 +7,16 @@ of every pair is one small matrix product ``basis^T @ coeffs``: six quadratic te
 (``log(opacity) - power``) plus one-hot row/column terms that push pixels outside a Gaussian's box (or outside
 the image) to ``-BIG``. The remaining per-pair work is a few in-place passes.
 
+The expansion about the tile centre adds terms as large as ``a x^2 / 2`` (``x``: the mean's offset from the
+centre) that cancel when the pixel is near the mean. In float32 that loses ``~1e-7 a x^2`` of log-alpha, which is
+nothing for the conics that ``eps2d = 0.3`` allows (``a <= 3.3``) near the tile, but order 1 for needles with
+``eps2d`` near 0 (``a ~ 1e6``). So a float32 chunk whose largest such term exceeds :data:`EXACT_ABOVE` builds its
+log-alpha, and its backward combines the moments, in float64: the result is then what a direct float32 evaluation
+of ``(px - x)`` would give (gsplat's form), for the cost of those few products in float64.
+
 ``power`` is never negative in exact arithmetic (the conic is positive definite after ``eps2d``), so gsplat's
-``power < 0`` skip only guards rounding; here such a pair keeps ``exp(-power)`` (at most ``1 + 1e-6``).
+``power < 0`` skip only guards rounding; here such a pair keeps ``exp(-power)`` (at most ``1 + 1e-6`` at the
+default ``eps2d``).
 """
 
 from __future__ import annotations
@@ -26,6 +34,9 @@ _TINY_OPACITY = 1e-30
 _LOG_ALPHA_FLOOR = -30.0  # exp(-30) < 1 / 255
 _NO_CLAMP_OPACITY = 0.98
 
+EXACT_ABOVE = 2048.0
+"""Largest ``|a| x^2 / 2 + |c| y^2 / 2 + |b x y|`` of a float32 chunk evaluated in float32 (log-alpha error ~1e-3)."""
+
 # Columns of the per-Gaussian table: x, y, conic a, b, c, opacity, radius x, radius y, colours..., 1.
 N_GEOM = 8
 
@@ -38,6 +49,7 @@ class ChunkState(NamedTuple):
     weights: torch.Tensor  # [n, P, K]: alpha * transmittance in front, 0 where skipped or from the stop on
     odds: torch.Tensor  # [n, P, K]: alpha / (1 - alpha), 0 where skipped
     unclamped: torch.Tensor | None  # [n, P, K]: 1 where alpha < 0.99, 0 where clamped; None if none can clamp
+    exact: bool  # the expansion's terms are large (see EXACT_ABOVE): log-alpha and its moments in float64
 
 
 def _just_below(value: float, dtype: torch.dtype) -> float:
@@ -84,6 +96,19 @@ def _box_penalty(
     hi = torch.ceil(centred + radii + edge).clamp_min_(0).minimum(last)
     index = lo.to(torch.int64).mul_(tile_size + 1).add_(hi.to(torch.int64))
     return basis.box.index_select(0, index.reshape(-1)).view(*index.shape, tile_size)
+
+
+def _needs_float64(geom: torch.Tensor) -> bool:
+    """Whether a float32 (or narrower) chunk's expansion terms are too large for its dtype (:data:`EXACT_ABOVE`)."""
+    if geom.dtype == torch.float64 or geom.numel() == 0:
+        return False
+    x, y, a, b, c, _ = geom.unbind(-1)
+    terms = (a.abs() * x * x + c.abs() * y * y).mul_(0.5).add_((b * x * y).abs())
+    return float(terms.max()) > EXACT_ABOVE
+
+
+def _in_float64(basis: TileBasis) -> TileBasis:
+    return TileBasis(basis.basis.double(), basis.box.double())
 
 
 def _log_alpha_coeffs(
@@ -134,8 +159,14 @@ def chunk_forward(
     g = table.index_select(0, rows.reshape(-1)).view(*rows.shape, table.shape[1])
     centre = origin.to(table.dtype) + 0.5 * tile_size
     geom = torch.cat([g[..., :2] - centre[:, None, :], g[..., 2:6]], dim=-1)
-    coeffs = _log_alpha_coeffs(geom, g[..., 6:8], origin, basis, width, height)
-    log_alpha = torch.matmul(basis.basis.T, coeffs.mT)
+    exact = _needs_float64(geom)
+    if exact:
+        wide = _in_float64(basis)
+        coeffs = _log_alpha_coeffs(geom.double(), g[..., 6:8].double(), origin, wide, width, height)
+        log_alpha = torch.matmul(wide.basis.T, coeffs.mT).to(geom.dtype)
+    else:
+        coeffs = _log_alpha_coeffs(geom, g[..., 6:8], origin, basis, width, height)
+        log_alpha = torch.matmul(basis.basis.T, coeffs.mT)
     # below log(1/255) the pair is skipped anyway; the floor keeps exp off its slow underflow / denormal range
     alpha = log_alpha.clamp_min_(_LOG_ALPHA_FLOOR).exp_()
     unclamped = None
@@ -148,7 +179,7 @@ def chunk_forward(
     F.threshold(weights, T_MIN, 0.0, inplace=True)  # 0 from the stopping Gaussian on
     odds = alpha.div_(one_minus)
     weights.mul_(odds)  # alpha T_front == T_behind alpha / (1 - alpha)
-    return ChunkState(geom, g[..., N_GEOM:], weights, odds, unclamped)
+    return ChunkState(geom, g[..., N_GEOM:], weights, odds, unclamped, exact)
 
 
 def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: TileBasis) -> torch.Tensor:
@@ -171,10 +202,13 @@ def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: TileBasis) 
     grad_log_alpha = u.sub_(behind.mul_(state.odds))
     if state.unclamped is not None:
         grad_log_alpha.mul_(state.unclamped)
-    mom = torch.matmul(basis.basis[:6], grad_log_alpha)  # d loss / d quadratic coeffs, [n, 6, K]
+    geom, quad_basis = state.geom, basis.basis[:6]
+    if state.exact:
+        geom, quad_basis, grad_log_alpha = geom.double(), quad_basis.double(), grad_log_alpha.double()
+    mom = torch.matmul(quad_basis, grad_log_alpha)  # d loss / d quadratic coeffs, [n, 6, K]
     grad_feats = torch.bmm(state.weights.transpose(1, 2), grad_out)
     m0, m1, m2, m3, m4, m5 = mom.unbind(1)
-    x, y, a, b, c, o = state.geom.unbind(-1)
+    x, y, a, b, c, o = geom.unbind(-1)
     # log-alpha = log o - 0.5 a x^2 - 0.5 c y^2 - b x y + (a x + b y) px + (c y + b x) py - 0.5 a px^2 - b px py - ...
     grads = [
         m1 * a + m2 * b - m0 * (a * x + b * y),
@@ -184,4 +218,4 @@ def chunk_backward(state: ChunkState, grad_out: torch.Tensor, basis: TileBasis) 
         m2 * y - 0.5 * m0 * y * y - 0.5 * m5,
         m0 / o.clamp_min(_TINY_OPACITY),
     ]
-    return torch.cat([torch.stack(grads), grad_feats[..., :-1].permute(2, 0, 1)])
+    return torch.cat([torch.stack(grads).to(grad_feats.dtype), grad_feats[..., :-1].permute(2, 0, 1)])

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import math
+
 import pytest
 import torch
 
@@ -113,3 +115,48 @@ def test_recomputed_backward_equals_saved(options):
 
     for a, b in zip(grads(), grads(**options), strict=True):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
+
+
+def _needles(dtype, n=12, width=32, height=32, tile_size=16):
+    """2D needles (sigma 6 px by 1e-3 px, conics up to 1e6) in float32-rounded values, and their tile lists.
+
+    Each needle is centred on a pixel centre, along a direction (1, 0), (1, 1), (0, 1), (-1, 1) or (2, 1) that
+    meets other pixel centres, so that pixels see it at full strength.
+    """
+    from kgs4d.rasterize import isect_offset_encode, isect_tiles
+
+    g = torch.Generator().manual_seed(3)
+    directions = torch.tensor([0.0, math.pi / 4, math.pi / 2, 3 * math.pi / 4, math.atan2(1, 2)], dtype=torch.float64)
+    angle = directions[torch.arange(n) % 5]
+    cos, sin = angle.cos(), angle.sin()
+    long, short = 6.0**2, 1e-3**2
+    xx, xy, yy = cos**2 * long + sin**2 * short, cos * sin * (long - short), sin**2 * long + cos**2 * short
+    det = xx * yy - xy * xy
+    conics = torch.stack([yy / det, -xy / det, xx / det], -1)[None].float()
+    means2d = (torch.randint(4, width - 4, (1, n, 2), generator=g) + 0.5).float()
+    radii = torch.stack([(3 * xx.sqrt()).ceil(), (3 * yy.sqrt()).ceil()], -1)[None].int()
+    depths = torch.rand(1, n, generator=g, dtype=torch.float64) + 1
+    _, ids, flatten = isect_tiles(means2d, radii, depths, tile_size, 2, 2)
+    offsets = isect_offset_encode(ids, 1, 2, 2)
+    colors = torch.rand(1, n, 3, generator=g, dtype=torch.float64)
+    opacities = 0.3 + 0.6 * torch.rand(1, n, generator=g, dtype=torch.float64)
+    inputs = [t.to(dtype).requires_grad_() for t in (means2d, conics, colors, opacities)]
+    return inputs, (width, height, tile_size, offsets, flatten), radii
+
+
+def test_needles_in_float32_match_float64():
+    """Conics of 1e6 (eps2d = 0): the tile-centred expansion cancels, the float64 fallback keeps float32 exact."""
+    from kgs4d.rasterize import rasterize_to_pixels
+
+    results = {}
+    for dtype in (torch.float32, torch.float64):
+        inputs, layout, radii = _needles(dtype)
+        colors, alphas = rasterize_to_pixels(*inputs, *layout, radii=radii)
+        g = torch.Generator().manual_seed(4)
+        loss = (colors * torch.randn(colors.shape, generator=g).to(dtype)).sum() + alphas.sum()
+        results[dtype] = (colors.detach(), alphas.detach(), *torch.autograd.grad(loss, inputs))
+    assert float(results[torch.float64][1].max()) > 0.3  # the needles are seen
+    names = ["colors", "alphas", "means2d", "conics", "colors grad", "opacities grad"]
+    for name, a, b in zip(names, results[torch.float32], results[torch.float64], strict=True):
+        scale = float(b.abs().max())
+        torch.testing.assert_close(a.double(), b, rtol=1e-3, atol=1e-4 * scale, msg=lambda m, n=name: f"{n}: {m}")
