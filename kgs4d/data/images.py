@@ -57,14 +57,21 @@ def image_size(path: Path) -> tuple[int, int]:
         raise DatasetError(f"{path}: cannot decode image ({err})") from None
 
 
-def _open(path: Path, mode: str | None) -> Image.Image:
+def _open(path: Path, mode: str | None, *, to_8bit: bool = False) -> Image.Image:
     if not path.is_file():
         raise MissingFileError(f"{path}: image file is missing")
     try:
         with Image.open(path) as im:
             if mode is None:
                 mode = "RGBA" if im.mode in ("RGBA", "LA", "PA") or "transparency" in im.info else "RGB"
+            if to_8bit and im.mode in ("I", "F"):
+                raise DatasetError(f"{path}: image mode {im.mode!r} (32-bit integer or float) is not supported")
+            if to_8bit and im.mode in ("I;16", "I;16B", "I;16L", "I;16N"):
+                # Pillow's own conversion clips values above 255; keep the high byte instead.
+                im = Image.fromarray((np.asarray(im).astype(np.uint16) >> 8).astype(np.uint8))
             return im.convert(mode)
+    except DatasetError:
+        raise
     except (UnidentifiedImageError, OSError, ValueError) as err:
         raise DatasetError(f"{path}: cannot decode image ({err})") from None
 
@@ -78,6 +85,9 @@ def _check_size(path: Path, size: tuple[int, int], width: int | None, height: in
 def read_image(path: Path, width: int | None = None, height: int | None = None, *, downscale: int = 1) -> np.ndarray:
     """Read an 8-bit RGB or RGBA image, checking that it exists, decodes and has the expected size.
 
+    16-bit grayscale images (Pillow modes ``I;16*``) are reduced to 8 bit by keeping the high byte
+    (``value >> 8``); 32-bit integer (``I``) and float (``F``) images are rejected.
+
     Args:
         path: image file.
         width: expected width after downscaling, or ``None``.
@@ -87,7 +97,7 @@ def read_image(path: Path, width: int | None = None, height: int | None = None, 
     Returns:
         Pixels, [H, W, 3 or 4], uint8.
     """
-    im = _open(path, None)
+    im = _open(path, None, to_8bit=True)
     if downscale != 1:
         im = im.resize(downscaled_size(im.width, im.height, downscale, path), Image.Resampling.LANCZOS)
     _check_size(path, im.size, width, height, downscale)

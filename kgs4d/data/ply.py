@@ -89,11 +89,26 @@ def _vertex_table(path: Path, data: bytes) -> np.ndarray:
     return table
 
 
+def _color(path: Path, name: str, values: np.ndarray) -> np.ndarray:
+    """One colour channel as floats: integers scaled by their bit depth (wider than 16 bits: 0..255), floats as-is."""
+    if values.dtype.kind not in "ui":
+        return values.astype(np.float64)
+    if values.dtype.itemsize <= 2:
+        return values / (255.0 if values.dtype.itemsize == 1 else 65535.0)
+    if len(values) and (values.min() < 0 or values.max() > 255):
+        raise DatasetError(
+            f"{path}: PLY colour property {name!r} of type {values.dtype.name} holds values outside 0..255 "
+            f"(range {values.min()}..{values.max()})"
+        )
+    return values / 255.0
+
+
 def read_ply(path: Path | str) -> PointCloud:
     """Read the points and colours of a PLY point cloud.
 
-    Properties ``x y z`` are required; ``red green blue`` are read as 0..255 integers (uchar / ushort are
-    divided by their maximum) or as floats in [0, 1]; without colours every point is grey (0.5).
+    Properties ``x y z`` are required; ``red green blue`` are read as integers (8-bit types divided by 255,
+    16-bit ones by 65535, wider ones by 255 and they must lie in 0..255) or as floats in [0, 1]; without colours
+    every point is grey (0.5).
 
     Args:
         path: the PLY file.
@@ -111,8 +126,7 @@ def read_ply(path: Path | str) -> PointCloud:
         raise DatasetError(f"{path}: PLY vertex element lacks properties {missing}")
     points = np.stack([table[name].astype(np.float64) for name in ("x", "y", "z")], axis=-1)
     if all(name in fields for name in ("red", "green", "blue")):
-        raw = np.stack([table[name] for name in ("red", "green", "blue")], axis=-1)
-        colors = raw / np.iinfo(raw.dtype).max if raw.dtype.kind in "ui" else raw.astype(np.float64)
+        colors = np.stack([_color(path, name, table[name]) for name in ("red", "green", "blue")], axis=-1)
     else:
         colors = np.full_like(points, 0.5)
     if len(points) == 0:

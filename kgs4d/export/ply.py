@@ -37,8 +37,9 @@ def write_gaussian_ply(splats: Mapping[str, torch.Tensor], path: Path) -> Path:
         ``path``.
     """
     n = splats["means"].shape[0]
-    shN = splats["shN"].detach().float().cpu().reshape(n, -1, 3)
-    n_rest = shN.shape[1]
+    shN = splats["shN"].detach().float().cpu()
+    n_rest = math.prod(shN.shape[1:]) // 3  # not reshape(n, -1, 3): ambiguous for n = 0
+    shN = shN.reshape(n, n_rest, 3)
     cols = [
         splats["means"].detach().float().cpu().reshape(n, 3),
         torch.zeros(n, 3),

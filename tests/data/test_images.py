@@ -60,3 +60,45 @@ def test_read_mask_nonzero_is_foreground_and_downscales(tmp_path):
     np.testing.assert_array_equal(small, expected)
     assert small.dtype == bool
     torch.testing.assert_close(torch.from_numpy(small).sum(), torch.tensor(6))
+
+
+def _png16_rgb(path, pixels):
+    # Pillow cannot write 16-bit RGB PNGs: a minimal one by hand (colour type 2, bit depth 16, no filtering).
+    import struct
+    import zlib
+
+    def chunk(kind, data):
+        return struct.pack(">I", len(data)) + kind + data + struct.pack(">I", zlib.crc32(kind + data))
+
+    h, w = pixels.shape[:2]
+    raw = b"".join(b"\0" + row.astype(">u2").tobytes() for row in pixels)
+    ihdr = struct.pack(">IIBBBBB", w, h, 16, 2, 0, 0, 0)
+    path.write_bytes(
+        b"\x89PNG\r\n\x1a\n" + chunk(b"IHDR", ihdr) + chunk(b"IDAT", zlib.compress(raw)) + chunk(b"IEND", b"")
+    )
+    return path
+
+
+def test_read_image_16bit_grayscale_keeps_the_high_byte(tmp_path):
+    # Pillow opens these as mode "I;16"; converting that to RGB directly clips every value above 255.
+    gray = np.linspace(0, 65535, 64).reshape(8, 8).astype(np.uint16)
+    Image.fromarray(gray).save(tmp_path / "g16.png")
+    assert Image.open(tmp_path / "g16.png").mode == "I;16"
+    pixels = read_image(tmp_path / "g16.png")
+    assert pixels.shape == (8, 8, 3) and pixels.dtype == np.uint8
+    np.testing.assert_array_equal(pixels, np.repeat((gray >> 8).astype(np.uint8)[..., None], 3, axis=-1))
+    assert read_image(tmp_path / "g16.png", 4, 4, downscale=2).shape == (4, 4, 3)
+
+
+def test_read_image_16bit_rgb_keeps_the_high_byte(tmp_path):
+    rgb = np.array([[[0, 255, 256], [128 * 257, 65535, 511]]], dtype=np.uint16)
+    pixels = read_image(_png16_rgb(tmp_path / "rgb16.png", rgb))
+    np.testing.assert_array_equal(pixels, (rgb >> 8).astype(np.uint8))
+
+
+@pytest.mark.parametrize(("dtype", "mode"), [(np.int32, "I"), (np.float32, "F")])
+def test_read_image_rejects_32bit_integer_and_float_images(tmp_path, dtype, mode):
+    Image.fromarray(np.full((4, 4), 1000, dtype=dtype)).save(tmp_path / "deep.tif")
+    assert Image.open(tmp_path / "deep.tif").mode == mode
+    with pytest.raises(DatasetError, match=rf"deep.tif: image mode '{mode}' .* not supported"):
+        read_image(tmp_path / "deep.tif")

@@ -38,3 +38,46 @@ def test_read_ply_errors_name_the_file(tmp_path):
         read_ply(tmp_path / "be.ply")
     with pytest.raises(FileNotFoundError, match="missing"):
         read_ply(tmp_path / "absent.ply")
+
+
+def _ply_with_colour_types(path, types, rows, binary):
+    # One vertex per row ``(x, y, z, red, green, blue)``, the colours of the given PLY types.
+    header = "ply\nformat {} 1.0\nelement vertex {}\nproperty float x\nproperty float y\nproperty float z\n"
+    header = header.format("binary_little_endian" if binary else "ascii", len(rows))
+    header += "".join(f"property {kind} {c}\n" for c, kind in zip(("red", "green", "blue"), types, strict=True))
+    header += "end_header\n"
+    if binary:
+        numpy_types = {"uchar": "u1", "ushort": "u2", "uint16": "u2", "int": "i4", "uint": "u4", "int32": "i4"}
+        dtype = [(c, "<f4") for c in "xyz"] + [(c, "<" + numpy_types[k]) for c, k in zip("rgb", types, strict=True)]
+        body = np.array([tuple(row) for row in rows], dtype=dtype).tobytes()
+    else:
+        body = "".join(" ".join(str(v) for v in row) + "\n" for row in rows).encode("ascii")
+    path.write_bytes(header.encode("ascii") + body)
+    return path
+
+
+@pytest.mark.parametrize("binary", [False, True])
+@pytest.mark.parametrize(
+    ("types", "full"),
+    [
+        (("uchar",) * 3, (255, 255, 255)),
+        (("ushort",) * 3, (65535, 65535, 65535)),
+        (("int",) * 3, (255, 255, 255)),
+        (("uint",) * 3, (255, 255, 255)),
+        (("int32",) * 3, (255, 255, 255)),
+        (("uchar", "uint16", "int"), (255, 65535, 255)),  # each channel scaled by its own type
+    ],
+)
+def test_read_ply_integer_colour_types(tmp_path, binary, types, full):
+    # 8-bit colours are divided by 255, 16-bit ones by 65535, wider ones hold 0..255 (not 0..2**31 - 1).
+    half = tuple(128 if f == 255 else 128 * 257 for f in full)
+    rows = [(1, 2, 3, *full), (4, 5, 6, 0, 0, 0), (7, 8, 9, *half)]
+    cloud = read_ply(_ply_with_colour_types(tmp_path / "c.ply", types, rows, binary))
+    expected = torch.tensor([[1.0] * 3, [0.0] * 3, [128 / 255] * 3])
+    torch.testing.assert_close(cloud.colors, expected)
+
+
+def test_read_ply_wide_integer_colours_outside_0_255_are_an_error(tmp_path):
+    path = _ply_with_colour_types(tmp_path / "wide.ply", ("int",) * 3, [(1, 2, 3, 0, 65535, 0)], binary=False)
+    with pytest.raises(DatasetError, match=r"wide.ply: PLY colour property 'green' of type int32 .* outside 0\.\.255"):
+        read_ply(path)

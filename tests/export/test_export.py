@@ -53,6 +53,23 @@ def test_ply_round_trip_and_3dgs_layout(tmp_path):
     assert np.all(body[:, 3:6] == 0)
 
 
+@pytest.mark.parametrize("degree", [0, 3])
+def test_ply_round_trip_of_zero_gaussians(tmp_path, degree):
+    splats = _splats(n=0, degree=degree)
+    path = write_gaussian_ply(splats, tmp_path / "empty.ply")
+    raw = path.read_bytes()
+    assert raw.endswith(b"end_header\n")
+    header = raw.decode().splitlines()
+    assert "element vertex 0" in header
+    assert [line.split()[-1] for line in header if line.startswith("property")] == gaussian_ply_properties(
+        (degree + 1) ** 2 - 1
+    )
+    back = read_gaussian_ply(path)
+    assert back.keys() == splats.keys()
+    for k, v in splats.items():
+        assert back[k].shape == v.shape, k
+
+
 def test_ply_reader_errors(tmp_path):
     bad = tmp_path / "bad.ply"
     bad.write_bytes(b"hello")
