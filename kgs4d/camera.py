@@ -9,7 +9,7 @@ half-pixel shift between the two happens in :func:`pixel_centers` and nowhere el
 from __future__ import annotations
 
 import torch
-from kornia.core.check import KORNIA_CHECK_SHAPE
+from kornia.core.check import KORNIA_CHECK, KORNIA_CHECK_SHAPE
 from kornia.geometry import create_meshgrid
 from kornia.geometry.camera import PinholeCamera
 
@@ -91,10 +91,12 @@ def from_pinhole_camera(camera: PinholeCamera) -> tuple[torch.Tensor, torch.Tens
 
     Returns:
         ``(viewmats [C, 4, 4], Ks [C, 3, 3], width, height)``.
+
+    Raises:
+        BaseError: the cameras have different image sizes.
     """
-    return (
-        camera.extrinsics,
-        camera.intrinsics[:, :3, :3],
-        int(camera.width.reshape(-1)[0].item()),
-        int(camera.height.reshape(-1)[0].item()),
-    )
+    widths = [int(w) for w in camera.width.reshape(-1).tolist()]
+    heights = [int(h) for h in camera.height.reshape(-1).tolist()]
+    sizes = sorted(set(zip(widths, heights, strict=True)))
+    KORNIA_CHECK(len(sizes) == 1, f"the cameras must share one image size, got (width, height) {sizes}")
+    return camera.extrinsics, camera.intrinsics[:, :3, :3], widths[0], heights[0]

@@ -1,7 +1,10 @@
 import math
 
+import pytest
 import torch
+from kornia.core.exceptions import BaseError
 from kornia.geometry import create_meshgrid
+from kornia.geometry.camera import PinholeCamera
 
 from kgs4d.camera import from_pinhole_camera, opengl_c2w_to_viewmat, pixel_centers, to_pinhole_camera
 
@@ -33,6 +36,15 @@ def test_pinhole_camera_round_trip():
     torch.testing.assert_close(v, viewmats)
     torch.testing.assert_close(k, Ks)
     assert (w, h) == (64, 48)
+
+
+def test_pinhole_cameras_of_different_sizes_raise():
+    eye = torch.eye(4).repeat(2, 1, 1)
+    cam = PinholeCamera(eye, eye, torch.tensor([12.0, 24.0]), torch.tensor([16.0, 32.0]))  # heights, widths
+    with pytest.raises(BaseError, match=r"one image size, got \(width, height\) \[\(16, 12\), \(32, 24\)\]"):
+        from_pinhole_camera(cam)
+    same = PinholeCamera(eye, eye, torch.tensor([12.0, 12.0]), torch.tensor([16.0, 16.0]))
+    assert from_pinhole_camera(same)[2:] == (16, 12)
 
 
 def test_opengl_c2w_flip():

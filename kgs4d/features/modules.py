@@ -73,11 +73,12 @@ class DynamicFeatureAdapter(nn.Module):
     def forward(self, f_init: torch.Tensor, t: torch.Tensor) -> torch.Tensor:
         """Adapt features f_init [N, D] to times t [N, 1]; returns f_adapt [N, D].
 
-        When all N times are equal (one rendered view), the time-only parts, ``c_t``, ``MLP_trans(c_t)`` and
-        c_t's share of MLP_gate's first layer, are computed once and broadcast: the same values, 11% fewer
-        multiply-adds for the default widths.
+        When all N times are equal (one rendered view) and no gradient w.r.t. t is recorded, the time-only parts,
+        ``c_t``, ``MLP_trans(c_t)`` and c_t's share of MLP_gate's first layer, are computed once and broadcast: the
+        same values and parameter gradients, 11% fewer multiply-adds for the default widths.
         """
-        shared = t.shape[0] > 1 and bool(torch.all(t == t[:1]).item())
+        t_grad = torch.is_grad_enabled() and t.requires_grad  # broadcasting would give all of it to row 0
+        shared = t.shape[0] > 1 and not t_grad and bool(torch.all(t == t[:1]).item())
         c_t = self.mlp_time(self.encode_time(t[:1] if shared else t))  # [1 or N, D]
         s = torch.sigmoid(self.mlp_imp(f_init))
         g = torch.sigmoid(self._gate(f_init, c_t))

@@ -3,7 +3,7 @@
 from __future__ import annotations
 
 import dataclasses
-from collections.abc import Callable
+from collections.abc import Callable, Mapping
 from typing import Any
 
 import torch
@@ -42,24 +42,19 @@ def field_config(name: str, **overrides: Any) -> Any:
 
     Args:
         name: a name in :data:`FIELDS`.
-        **overrides: fields of the name's config class to change (e.g. ``feature_dim=16`` for ``hybrid``).
+        **overrides: fields of the name's config class to change (e.g. ``feature_dim=16`` for ``hybrid``); a nested
+            config also takes a mapping of its own options (``hexplane={"feature_dim": 16}``).
 
     Returns:
         A frozen config dataclass.
 
     Raises:
         ValueCheckError: unknown name (a ValueError; the message lists the known ones).
-        TypeError: an override that the config class does not have (the message lists those it has), or one that
-            contradicts the name (``use_spatial=True`` for ``hybrid-no-spatial``).
+        TypeError: an override that the config class does not have (the message lists those it has), one of the
+            wrong type, or one that contradicts the name (``use_spatial=True`` for ``hybrid-no-spatial``).
     """
     config_cls, fixed, _ = _registered(name)
-    known = [f.name for f in dataclasses.fields(config_cls)]
-    unknown = sorted(set(overrides) - set(known))
-    if unknown:
-        raise TypeError(
-            f"kgs4d.features.registry: {name!r} ({config_cls.__name__}) has no option {unknown}; "
-            f"its options: {', '.join(known) or 'none'}"
-        )
+    _check_options(repr(name), config_cls, overrides)
     clash = sorted(k for k in set(overrides) & set(fixed) if overrides[k] != fixed[k])
     if clash:
         raise TypeError(f"kgs4d.features.registry: {name!r} fixes {clash} to {[fixed[k] for k in clash]}")
@@ -74,8 +69,33 @@ def _registered(name: str) -> _Entry:
     return _REGISTRY[name]
 
 
+def _check_options(what: str, config_cls: type, options: Mapping[str, Any]) -> None:
+    """TypeError if ``options`` names a field that ``config_cls`` does not have (the message lists those it has)."""
+    known = [f.name for f in dataclasses.fields(config_cls)]
+    unknown = sorted(set(options) - set(known))
+    if unknown:
+        raise TypeError(
+            f"kgs4d.features.registry: {what} ({config_cls.__name__}) has no option {unknown}; "
+            f"its options: {', '.join(known) or 'none'}"
+        )
+
+
 def _checked_value(name: str, key: str, value: Any, default: Any) -> Any:
-    """``value`` in the type of the option's default (a list becomes a tuple, an int a float); TypeError if not."""
+    """``value`` in the type of the option's default (a list becomes a tuple, an int a float); TypeError if not.
+
+    A nested config (e.g. ``hexplane``) takes an instance of its class or a mapping of its options, each checked
+    against the default's and replacing it there.
+    """
+    if dataclasses.is_dataclass(default) and not isinstance(default, type) and not isinstance(value, type(default)):
+        if not isinstance(value, Mapping):
+            raise TypeError(
+                f"kgs4d.features.registry: {name!r} option {key!r} must be a {type(default).__name__} "
+                f"or a mapping of its options, got {value!r}"
+            )
+        _check_options(f"{name!r} option {key!r}", type(default), value)
+        return dataclasses.replace(
+            default, **{k: _checked_value(name, f"{key}.{k}", v, getattr(default, k)) for k, v in value.items()}
+        )
     if not fits_default(value, default):
         raise TypeError(
             f"kgs4d.features.registry: {name!r} option {key!r} must be of type {type(default).__name__}, got {value!r}"
@@ -99,7 +119,7 @@ def make_field(name: str, bounds: _Bounds = None, **overrides: Any) -> Deformati
 
     Raises:
         ValueCheckError: unknown name (a ValueError).
-        TypeError: unknown or contradicting override.
+        TypeError: unknown, wrongly typed or contradicting override.
     """
     return build_field(name, field_config(name, **overrides), bounds)
 

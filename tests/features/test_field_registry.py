@@ -2,7 +2,15 @@ import pytest
 from features_testutil import SMALL_HEXPLANE, SMALL_HYBRID
 from kornia.core.exceptions import ValueCheckError
 
-from kgs4d.features import FIELDS, DeformationField, HybridConfig, build_field, field_config, make_field
+from kgs4d.features import (
+    FIELDS,
+    DeformationField,
+    HexPlaneConfig,
+    HybridConfig,
+    build_field,
+    field_config,
+    make_field,
+)
 
 
 def test_names():
@@ -72,6 +80,22 @@ def test_build_field_takes_the_config_of_its_name_only():
 def test_overrides_take_the_type_of_the_default():
     config = field_config("hybrid", init_hidden=[32, 16], translation_scale=1)
     assert config.init_hidden == (32, 16) and isinstance(config.translation_scale, float)
+
+
+def test_nested_config_overrides_are_checked():
+    small = {"feature_dim": 4, "resolution": [8, 8, 8, 6], "init_range": (0, 1)}
+    field = make_field("hybrid", hexplane=small)
+    expected = HexPlaneConfig(feature_dim=4, resolution=(8, 8, 8, 6), init_range=(0.0, 1.0))
+    assert field.config.hexplane == expected and field.f_init.encoder.config == expected
+    assert field_config("hexplane", hexplane=SMALL_HEXPLANE).hexplane is SMALL_HEXPLANE
+    with pytest.raises(TypeError, match="'hexplane' must be a HexPlaneConfig or a mapping of its options, got 3"):
+        make_field("hybrid", hexplane=3)
+    with pytest.raises(TypeError, match="'hexplane' must be a HexPlaneConfig.*got HybridConfig"):
+        field_config("hybrid", hexplane=HybridConfig())
+    with pytest.raises(TypeError, match="'hexplane' \\(HexPlaneConfig\\) has no option \\['width'\\].*feature_dim"):
+        field_config("hybrid", hexplane={"width": 3})
+    with pytest.raises(TypeError, match="'hexplane.feature_dim' must be of type int, got 4.5"):
+        field_config("hexplane", hexplane={"feature_dim": 4.5})
 
 
 def test_parameter_count_by_hand():

@@ -138,3 +138,22 @@ def test_shared_time_path_matches_equations_and_gradients():
     for g, r in zip(grads, ref_grads, strict=True):
         torch.testing.assert_close(g, r)
     assert all(g.abs().max() > 0 for g in grads)
+
+
+def test_shared_time_path_keeps_per_row_time_gradients():
+    """Equal times that require grad take the per-row path (gradcheck), ones that do not still take the shared one."""
+    field = _field()
+    means, quats, scales, _ = random_gaussians(4, torch.float64)
+    t = torch.full((4, 1), 0.5, dtype=torch.float64, requires_grad=True)
+    assert torch.autograd.gradcheck(lambda t: field.deform(means, quats, scales, t).means, (t,))
+    rows = []
+    hook = field.adapter.mlp_time.register_forward_hook(lambda module, args, out: rows.append(out.shape[0]))
+    try:
+        with_grad = field.deform(means, quats, scales, t).means
+        shared = field.deform(means, quats, scales, t.detach()).means
+        with torch.no_grad():
+            field.deform(means, quats, scales, t)
+    finally:
+        hook.remove()
+    assert rows == [4, 1, 1]
+    torch.testing.assert_close(shared, with_grad)
