@@ -107,6 +107,20 @@ def _needs_float64(geom: torch.Tensor) -> bool:
     return float(terms.max()) > EXACT_ABOVE
 
 
+def may_need_float64(table: torch.Tensor, tile_size: int) -> bool:
+    """Whether any chunk of a call can need float64: the bound of the expansion terms over every tile a box meets.
+
+    A tile that a Gaussian's box meets has its centre within ``radius + tile_size / 2`` of the mean on each axis,
+    so this per-Gaussian bound of :func:`_needs_float64`'s terms lets a call skip the per-chunk check.
+    """
+    if table.dtype == torch.float64 or table.shape[0] == 0:
+        return False
+    a, b, c = table[:, 2].abs(), table[:, 3].abs(), table[:, 4].abs()
+    hx, hy = table[:, 6] + 0.5 * tile_size, table[:, 7] + 0.5 * tile_size
+    bound = (a * hx * hx + c * hy * hy).mul_(0.5).add_(b * hx * hy)
+    return float(bound.max()) > EXACT_ABOVE
+
+
 def _in_float64(basis: TileBasis) -> TileBasis:
     return TileBasis(basis.basis.double(), basis.box.double())
 
@@ -141,6 +155,7 @@ def chunk_forward(
     tile_size: int,
     width: int,
     height: int,
+    check_exact: bool = True,
 ) -> ChunkState:
     """Evaluate and composite one chunk front to back.
 
@@ -152,6 +167,8 @@ def chunk_forward(
         tile_size: tile side.
         width: image width.
         height: image height.
+        check_exact: look for expansion terms too large for float32 (False when :func:`may_need_float64` says
+            that no chunk of the call has any).
 
     Returns:
         The chunk's state; ``weights @ feats`` composites the colours (and, in the last column, alpha).
@@ -159,7 +176,7 @@ def chunk_forward(
     g = table.index_select(0, rows.reshape(-1)).view(*rows.shape, table.shape[1])
     centre = origin.to(table.dtype) + 0.5 * tile_size
     geom = torch.cat([g[..., :2] - centre[:, None, :], g[..., 2:6]], dim=-1)
-    exact = _needs_float64(geom)
+    exact = check_exact and _needs_float64(geom)
     if exact:
         wide = _in_float64(basis)
         coeffs = _log_alpha_coeffs(geom.double(), g[..., 6:8].double(), origin, wide, width, height)

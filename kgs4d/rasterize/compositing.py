@@ -19,7 +19,7 @@ import torch
 from torch.autograd.function import once_differentiable
 
 from kgs4d.rasterize._culling import cull_intersections
-from kgs4d.rasterize._tile_math import ChunkState, chunk_backward, chunk_forward, tile_basis
+from kgs4d.rasterize._tile_math import ChunkState, chunk_backward, chunk_forward, may_need_float64, tile_basis
 
 __all__ = ["DEFAULT_CHUNK_PAIRS", "DEFAULT_SAVED_PAIRS", "rasterize_to_pixels"]
 
@@ -124,20 +124,22 @@ class _RasterizeToPixels(torch.autograd.Function):
         pixels = tile_size * tile_size
         plan = _plan_chunks(counts, max(1, chunk_pairs // pixels))
         basis = tile_basis(tile_size, table.device, table.dtype)
+        check = may_need_float64(table, tile_size)
         out = table.new_zeros(n_images * th * tw, pixels, colors.shape[-1] + 1)
         keep = any(ctx.needs_input_grad[:4])
         saved: list[ChunkState | None] = []
         evaluated = composited = 0
         for tiles, k in plan:
             rows = _chunk_slots(tiles, k, starts, counts, flatten_ids, table.shape[0] - 1)
-            state = chunk_forward(table, rows, _tile_origins(tiles, tw, th, tile_size), basis, tile_size, width, height)
+            origin = _tile_origins(tiles, tw, th, tile_size)
+            state = chunk_forward(table, rows, origin, basis, tile_size, width, height, check)
             out[tiles] = torch.bmm(state.weights, state.feats)
             composited += int(torch.ceil(state.weights).sum())  # weights lie in [0, 1]: ceil counts the non-zero
             evaluated += rows.numel() * pixels
             saved.append(state if keep and evaluated <= saved_pairs else None)
         stats.update(pairs_evaluated=evaluated, pairs_composited=composited, n_chunks=len(plan))
         ctx.save_for_backward(means2d, conics, colors, opacities, radii, flatten_ids)
-        ctx.layout = (starts, counts, plan, saved, basis, n_images, th, tw, tile_size, width, height)
+        ctx.layout = (starts, counts, plan, saved, basis, check, n_images, th, tw, tile_size, width, height)
         img = _tiles_to_image(out, n_images, th, tw, tile_size, height, width)
         return img[..., :-1].contiguous(), img[..., -1:].contiguous()
 
@@ -145,7 +147,7 @@ class _RasterizeToPixels(torch.autograd.Function):
     @once_differentiable
     def backward(ctx: Any, grad_colors: torch.Tensor, grad_alphas: torch.Tensor) -> tuple[torch.Tensor | None, ...]:
         means2d, conics, colors, opacities, radii, flatten_ids = ctx.saved_tensors
-        starts, counts, plan, saved, basis, n_images, th, tw, tile_size, width, height = ctx.layout
+        starts, counts, plan, saved, basis, check, n_images, th, tw, tile_size, width, height = ctx.layout
         table = _build_table(means2d, conics, colors, opacities, radii)
         grad_tiles = _image_to_tiles(torch.cat([grad_colors, grad_alphas], dim=-1).to(table.dtype), th, tw, tile_size)
         acc = table.new_zeros(table.shape[1] - 3, table.shape[0])  # one row per gradient: index_add_ is faster
@@ -153,7 +155,7 @@ class _RasterizeToPixels(torch.autograd.Function):
             rows = _chunk_slots(tiles, k, starts, counts, flatten_ids, table.shape[0] - 1)
             if state is None:
                 origin = _tile_origins(tiles, tw, th, tile_size)
-                state = chunk_forward(table, rows, origin, basis, tile_size, width, height)
+                state = chunk_forward(table, rows, origin, basis, tile_size, width, height, check)
             slot_grads = chunk_backward(state, grad_tiles[tiles], basis)
             acc.index_add_(1, rows.reshape(-1), slot_grads.reshape(slot_grads.shape[0], -1))
         acc = acc[:, :-1].T.reshape(*opacities.shape, acc.shape[0])

@@ -117,8 +117,8 @@ def test_recomputed_backward_equals_saved(options):
         torch.testing.assert_close(a, b, rtol=1e-12, atol=1e-12)
 
 
-def _needles(dtype, n=12, width=32, height=32, tile_size=16):
-    """2D needles (sigma 6 px by 1e-3 px, conics up to 1e6) in float32-rounded values, and their tile lists.
+def _needles(dtype, n=12, width=32, height=32, tile_size=16, short=1e-3):
+    """2D needles (sigma 6 px by ``short`` px: conics up to 1e6) in float32-rounded values, and their tile lists.
 
     Each needle is centred on a pixel centre, along a direction (1, 0), (1, 1), (0, 1), (-1, 1) or (2, 1) that
     meets other pixel centres, so that pixels see it at full strength.
@@ -129,7 +129,7 @@ def _needles(dtype, n=12, width=32, height=32, tile_size=16):
     directions = torch.tensor([0.0, math.pi / 4, math.pi / 2, 3 * math.pi / 4, math.atan2(1, 2)], dtype=torch.float64)
     angle = directions[torch.arange(n) % 5]
     cos, sin = angle.cos(), angle.sin()
-    long, short = 6.0**2, 1e-3**2
+    long, short = 6.0**2, short**2
     xx, xy, yy = cos**2 * long + sin**2 * short, cos * sin * (long - short), sin**2 * long + cos**2 * short
     det = xx * yy - xy * xy
     conics = torch.stack([yy / det, -xy / det, xx / det], -1)[None].float()
@@ -160,3 +160,20 @@ def test_needles_in_float32_match_float64():
     for name, a, b in zip(names, results[torch.float32], results[torch.float64], strict=True):
         scale = float(b.abs().max())
         torch.testing.assert_close(a.double(), b, rtol=1e-3, atol=1e-4 * scale, msg=lambda m, n=name: f"{n}: {m}")
+
+
+@pytest.mark.parametrize("short", [1.0, 0.05, 1e-3])
+def test_the_per_call_bound_never_skips_a_chunk_that_needs_float64(monkeypatch, short):
+    import kgs4d.rasterize._tile_math as tile_math
+    import kgs4d.rasterize.compositing as compositing
+    from kgs4d.rasterize import rasterize_to_pixels
+
+    inputs, layout, radii = _needles(torch.float32, short=short)
+    bound, needed = [], []
+    real_bound, real_check = compositing.may_need_float64, tile_math._needs_float64
+    monkeypatch.setattr(compositing, "may_need_float64", lambda *a: bound.append(real_bound(*a)) or True)
+    monkeypatch.setattr(tile_math, "_needs_float64", lambda geom: needed.append(real_check(geom)) or needed[-1])
+    rasterize_to_pixels(*inputs, *layout, radii=radii)
+    assert len(bound) == 1 and needed
+    assert bound[0] or not any(needed)  # a chunk that needs float64 is never skipped
+    assert bound[0] == (short < 1.0) and any(needed) == (short < 1.0)  # 1 px: skipped; 0.05 px: conics of 400
