@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from typing import Any
@@ -58,25 +57,14 @@ def check_field_options(method: str, overrides: Mapping[str, Any]) -> Any:
 
 
 def _nested_overrides(features: Any, method: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """Turn mapping values into the nested config dataclasses they replace (configs stay plain data on disk).
+    """The options without the mappings for a sub-config the method does not have.
 
-    A mapping names a sub-config (e.g. ``hexplane``); methods without that sub-config (``static``, ``mlp``) do not
-    take it, so presets can size the grids of every grid-based method at once.
+    A mapping names a sub-config (e.g. ``hexplane``); methods without it (``static``, ``mlp``) do not take it, so
+    presets can size the grids of every grid-based method at once. The registry converts and checks the rest
+    (:func:`kgs4d.features.field_config`: configs stay plain data on disk).
     """
-    out = dict(overrides)
-    nested = {k: v for k, v in out.items() if isinstance(v, Mapping)}
-    if not nested:
-        return out
     default = features.field_config(method)
-    for key, value in nested.items():
-        current = getattr(default, key, None)
-        if current is None:
-            del out[key]
-            continue
-        if not dataclasses.is_dataclass(current) or isinstance(current, type):
-            raise ValueError(f"field option {key!r} of method {method!r} does not take a mapping")
-        out[key] = dataclasses.replace(current, **{k: tuple(v) if isinstance(v, list) else v for k, v in value.items()})
-    return out
+    return {k: v for k, v in overrides.items() if not isinstance(v, Mapping) or hasattr(default, k)}
 
 
 def default_init_fn(points: PointCloud, sh_degree: int, opacity: float) -> dict[str, torch.Tensor]:
