@@ -112,6 +112,9 @@ def test_bad_input_gives_clear_errors(tmp_path, dataset, fakes, capsys):
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--method", "hybrid",
                  "--field", '{"pos_freqs": "4"}']) == 2  # fmt: skip
     assert "'pos_freqs' must be of type int" in capsys.readouterr().err
+    no_data = str(tmp_path / "not-read")  # a range error is found before the data is looked for
+    assert main(["train", "--data", no_data, "--out", str(tmp_path / "r"), "--field", '{"time_freqs": -3}']) == 2
+    assert "time_freqs must be >= 0, got -3" in capsys.readouterr().err
     assert main(["train", "--data", str(dataset), "--out", str(tmp_path / "r"), "--strategy", '{"nope": 1}']) == 2
     assert "strategy: unknown option(s) ['nope']" in capsys.readouterr().err
     for option, text in (("--field", "[4]"), ("--strategy", "{refine_every: 5}")):

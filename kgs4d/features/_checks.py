@@ -7,7 +7,7 @@ from kornia.core.check import KORNIA_CHECK_SHAPE
 from kornia.core.exceptions import DeviceError, ShapeError, TypeCheckError
 from torch import nn
 
-__all__ = ["check_deform_inputs"]
+__all__ = ["check_deform_inputs", "positive_problems", "raise_config_problems"]
 
 
 def check_deform_inputs(
@@ -50,3 +50,24 @@ def check_deform_inputs(
             actual_devices=[means.device],
             expected_device=param.device,
         )
+
+
+def raise_config_problems(config: object, problems: list[str]) -> None:
+    """ValueError naming the config class and every problem found in it, if there is any.
+
+    Field configs check themselves when they are made, so that a bad option fails where it is given (a
+    ``--field`` override, a config file), before any data is read or any grid allocated.
+    """
+    if problems:
+        raise ValueError(f"{type(config).__name__}: " + "; ".join(problems))
+
+
+def positive_problems(config: object, names: tuple[str, ...], minimum: int = 1) -> list[str]:
+    """``"<name> must be >= minimum"`` for each integer option (or each entry of a tuple option) below ``minimum``."""
+    problems = []
+    for name in names:
+        value = getattr(config, name)
+        values = value if isinstance(value, tuple) else (value,)
+        if any(v < minimum for v in values):
+            problems.append(f"{name} must be >= {minimum}{' each' if isinstance(value, tuple) else ''}, got {value}")
+    return problems

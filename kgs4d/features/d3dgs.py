@@ -2,12 +2,13 @@
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 
 import torch
 from torch import nn
 
-from kgs4d.features._checks import check_deform_inputs
+from kgs4d.features._checks import check_deform_inputs, positive_problems, raise_config_problems
 from kgs4d.features.base import DeformationField, DeformedGaussians
 from kgs4d.features.encoding import PositionalEncoding
 from kgs4d.features.mlp import make_mlp
@@ -28,6 +29,9 @@ class D3DGSConfig:
         pe_scale: base angular frequency of the encodings (1, as in the released code; NeRF uses pi).
         time_net_width: hidden width of the time MLP applied to PE(t) (256); 0 feeds PE(t) straight in.
         time_out: output width of the time MLP (30).
+
+    Raises:
+        ValueError: an option out of its range, when the config is made (the message names each one).
     """
 
     depth: int = 8
@@ -39,6 +43,15 @@ class D3DGSConfig:
     time_net_width: int = 256
     time_out: int = 30
 
+    def __post_init__(self) -> None:
+        problems = positive_problems(self, ("depth", "width", "time_out"))
+        problems += positive_problems(self, ("pos_freqs", "time_freqs", "time_net_width"), minimum=0)
+        if not 0 <= self.skip < max(self.depth, 1):
+            problems.append(f"skip must lie in [0, depth={self.depth}), got {self.skip}")
+        if not 0.0 < self.pe_scale < math.inf:
+            problems.append(f"pe_scale must be finite and > 0, got {self.pe_scale}")
+        raise_config_problems(self, problems)
+
 
 class D3DGSField(DeformationField):
     """D3DGS: ``h = MLP([PE(x); time_net(PE(t))])``, heads for dx (3), dq (4, added to q) and ds (3, added to log s).
@@ -48,14 +61,10 @@ class D3DGSField(DeformationField):
     Args:
         config: the architecture.
 
-    Raises:
-        ValueError: a non-positive depth or width, or ``skip`` outside the trunk.
     """
 
     def __init__(self, config: D3DGSConfig = D3DGSConfig()) -> None:
         super().__init__()
-        if config.depth < 1 or config.width < 1 or not 0 <= config.skip < config.depth:
-            raise ValueError(f"D3DGSConfig: need depth, width >= 1 and 0 <= skip < depth, got {config}")
         self.config = config
         self.encode_x = PositionalEncoding(3, config.pos_freqs, scale=config.pe_scale)
         self.encode_t = PositionalEncoding(1, config.time_freqs, scale=config.pe_scale)

@@ -11,12 +11,15 @@ axes only (as in 4D-GS).
 from __future__ import annotations
 
 import itertools
+import math
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import torch
 import torch.nn.functional as F
 from torch import nn
+
+from kgs4d.features._checks import positive_problems, raise_config_problems
 
 __all__ = [
     "PLANE_AXES",
@@ -54,6 +57,9 @@ class HexPlaneConfig:
         plane_tv: ``"tv"``: K-Planes total variation of spatial planes (squared first differences along both axes);
             ``"second_difference"``: what 4D-GS's released ``_plane_regulation`` computes (squared second difference
             along the plane's height axis).
+
+    Raises:
+        ValueError: an option out of its range, when the config is made (the message names each one).
     """
 
     feature_dim: int = 32
@@ -64,6 +70,22 @@ class HexPlaneConfig:
     time_smoothness_weight: float = 1e-2
     time_l1_weight: float = 1e-4
     plane_tv: str = "tv"
+
+    def __post_init__(self) -> None:
+        problems = positive_problems(self, ("feature_dim", "multires"))
+        if not self.multires:
+            problems.append("multires must name at least one level")
+        if len(self.resolution) != 4 or min(self.resolution) < 2:
+            problems.append(f"resolution must be 4 sizes >= 2, got {self.resolution}")
+        low, high = self.init_range
+        if not (math.isfinite(low) and math.isfinite(high) and low <= high):
+            problems.append(f"init_range must be finite (low, high) with low <= high, got {self.init_range}")
+        for name in ("plane_tv_weight", "time_smoothness_weight", "time_l1_weight"):
+            if not 0.0 <= getattr(self, name) < math.inf:
+                problems.append(f"{name} must be finite and >= 0, got {getattr(self, name)}")
+        if self.plane_tv not in ("tv", "second_difference"):
+            problems.append(f"plane_tv must be 'tv' or 'second_difference', got {self.plane_tv!r}")
+        raise_config_problems(self, problems)
 
 
 def hexplane_features(
@@ -143,18 +165,10 @@ class HexPlaneEncoder(nn.Module):
     Args:
         config: the planes' sizes, initialisation and regulariser weights.
 
-    Raises:
-        ValueError: a non-positive size, fewer than two samples along an axis, or an unknown ``plane_tv``.
     """
 
     def __init__(self, config: HexPlaneConfig = HexPlaneConfig()) -> None:
         super().__init__()
-        if config.feature_dim < 1 or not config.multires or min(config.multires) < 1:
-            raise ValueError(f"HexPlaneConfig: feature_dim and multires must be positive, got {config}")
-        if len(config.resolution) != 4 or min(config.resolution) < 2:
-            raise ValueError(f"HexPlaneConfig: resolution must be 4 sizes >= 2, got {config.resolution}")
-        if config.plane_tv not in ("tv", "second_difference"):
-            raise ValueError(f"HexPlaneConfig: plane_tv must be 'tv' or 'second_difference', got {config.plane_tv!r}")
         self.config = config
         self.out_dim = config.feature_dim * len(config.multires)
         self.levels = nn.ModuleList(_init_level(config, m) for m in config.multires)

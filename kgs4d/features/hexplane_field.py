@@ -7,7 +7,7 @@ from dataclasses import dataclass, field
 import torch
 from torch import nn
 
-from kgs4d.features._checks import check_deform_inputs
+from kgs4d.features._checks import check_deform_inputs, positive_problems, raise_config_problems
 from kgs4d.features.base import DeformationField, DeformedGaussians
 from kgs4d.features.bounds import SceneBounds
 from kgs4d.features.hexplane import HexPlaneConfig, HexPlaneEncoder
@@ -26,12 +26,21 @@ class HexPlaneFieldConfig:
         defor_depth: linear layers of the feature MLP (4D-GS ``defor_depth``; 0 and 1 both give one layer there).
         init: ``"torch"`` (PyTorch's default, as in 4D-GS) or ``"kaiming"`` (He weights, zero biases) for every
             linear layer.
+
+    Raises:
+        ValueError: an option out of its range, when the config is made (the message names each one).
     """
 
     hexplane: HexPlaneConfig = field(default_factory=HexPlaneConfig)
     net_width: int = 64
     defor_depth: int = 1
     init: str = "torch"
+
+    def __post_init__(self) -> None:
+        problems = positive_problems(self, ("net_width",)) + positive_problems(self, ("defor_depth",), minimum=0)
+        if self.init not in LINEAR_INITS:
+            problems.append(f"init must be one of {LINEAR_INITS}, got {self.init!r}")
+        raise_config_problems(self, problems)
 
 
 class HexPlaneField(DeformationField):
@@ -51,10 +60,6 @@ class HexPlaneField(DeformationField):
         bounds: tuple[torch.Tensor, torch.Tensor] | None = None,
     ) -> None:
         super().__init__()
-        if config.net_width < 1:
-            raise ValueError(f"HexPlaneFieldConfig: net_width must be positive, got {config.net_width}")
-        if config.init not in LINEAR_INITS:
-            raise ValueError(f"HexPlaneFieldConfig: init must be one of {LINEAR_INITS}, got {config.init!r}")
         self.config = config
         self.bounds = SceneBounds(bounds)
         self.encoder = HexPlaneEncoder(config.hexplane)

@@ -8,11 +8,12 @@ layer of each head is zero, so the field is exactly the identity at initialisati
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
 
 import torch
 
-from kgs4d.features._checks import check_deform_inputs
+from kgs4d.features._checks import check_deform_inputs, positive_problems, raise_config_problems
 from kgs4d.features.base import DeformationField, DeformedGaussians
 from kgs4d.features.bounds import SceneBounds
 from kgs4d.features.hexplane import HexPlaneConfig
@@ -59,6 +60,9 @@ class HybridConfig:
         init: ``"kaiming"`` (He weights, zero biases) or ``"torch"`` (PyTorch's default) for every linear layer;
             the paper does not say. With PyTorch's default, the eight layers between the HexPlane and the heads
             shrink the signal so much that motion is learned several times more slowly (docs/features.md).
+
+    Raises:
+        ValueError: an option out of its range, when the config is made (the message names each one).
     """
 
     f_init: str = "hexplane"
@@ -84,6 +88,23 @@ class HybridConfig:
     use_multiscale: bool = True
     init: str = "kaiming"
 
+    def __post_init__(self) -> None:
+        widths = ("feature_dim", "init_hidden", "module_hidden", "branch_width", "fusion_hidden", "fusion_dim")
+        problems = positive_problems(self, (*widths, "head_hidden", "branch_depths"))
+        problems += positive_problems(self, ("num_gaussians", "pos_freqs", "time_freqs"), minimum=0)
+        if self.f_init not in F_INIT_CHOICES:
+            problems.append(f"f_init must be one of {F_INIT_CHOICES}, got {self.f_init!r}")
+        if not self.branch_depths:
+            problems.append("branch_depths must name at least one branch")
+        for name in ("translation_scale", "scale_scale", "rotation_scale"):
+            if not math.isfinite(getattr(self, name)):
+                problems.append(f"{name} must be finite, got {getattr(self, name)}")
+        if not 0.0 <= self.scale_bound < math.inf:
+            problems.append(f"scale_bound must be >= 0 and finite, got {self.scale_bound}")
+        if self.init not in LINEAR_INITS:
+            problems.append(f"init must be one of {LINEAR_INITS}, got {self.init!r}")
+        raise_config_problems(self, problems)
+
 
 class HybridField(DeformationField):
     """The hybrid feature-enhanced deformation field.
@@ -92,20 +113,10 @@ class HybridField(DeformationField):
         config: the architecture.
         bounds: scene box ``(lower [3], upper [3])`` mapped to [-1, 1]^3, or None for [-1.6, 1.6]^3.
 
-    Raises:
-        ValueError: an unknown ``f_init`` or a non-positive width.
     """
 
     def __init__(self, config: HybridConfig = HybridConfig(), bounds: tuple[torch.Tensor, torch.Tensor] | None = None):
         super().__init__()
-        if config.f_init not in F_INIT_CHOICES:
-            raise ValueError(f"HybridConfig: f_init must be one of {F_INIT_CHOICES}, got {config.f_init!r}")
-        if min(config.feature_dim, config.fusion_hidden, config.fusion_dim, config.head_hidden) < 1:
-            raise ValueError(f"HybridConfig: widths must be positive, got {config}")
-        if config.init not in LINEAR_INITS:
-            raise ValueError(f"HybridConfig: init must be one of {LINEAR_INITS}, got {config.init!r}")
-        if not config.scale_bound >= 0:
-            raise ValueError(f"HybridConfig: scale_bound must be >= 0, got {config.scale_bound}")
         self.config = config
         self.bounds = SceneBounds(bounds)
         d = config.feature_dim

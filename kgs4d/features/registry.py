@@ -52,6 +52,7 @@ def field_config(name: str, **overrides: Any) -> Any:
         ValueCheckError: unknown name (a ValueError; the message lists the known ones).
         TypeError: an override that the config class does not have (the message lists those it has), one of the
             wrong type, or one that contradicts the name (``use_spatial=True`` for ``hybrid-no-spatial``).
+        ValueError: an override out of its range (``pos_freqs=-1``; the config class checks itself).
     """
     config_cls, fixed, _ = _registered(name)
     _check_options(repr(name), config_cls, overrides)
@@ -120,6 +121,7 @@ def make_field(name: str, bounds: _Bounds = None, **overrides: Any) -> Deformati
     Raises:
         ValueCheckError: unknown name (a ValueError).
         TypeError: unknown, wrongly typed or contradicting override.
+        ValueError: an override out of its range.
     """
     return build_field(name, field_config(name, **overrides), bounds)
 

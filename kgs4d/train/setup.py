@@ -44,7 +44,8 @@ def check_field_options(method: str, overrides: Mapping[str, Any]) -> Any:
         The config that the field is built from (:func:`kgs4d.features.field_config`).
 
     Raises:
-        ValueError: an unknown method, an option its config does not have, or a mapping for a plain option.
+        ValueError: an unknown method, an option its config does not have, one of the wrong type or out of its
+            range, or a mapping for a plain option.
     """
     from kgs4d import features
 
@@ -52,7 +53,7 @@ def check_field_options(method: str, overrides: Mapping[str, Any]) -> Any:
         raise ValueError(f"unknown method {method!r}; known methods: {sorted(features.FIELDS)}")
     try:
         return features.field_config(method, **_nested_overrides(features, method, overrides))
-    except TypeError as err:
+    except (TypeError, ValueError) as err:
         raise ValueError(f"invalid field options for method {method!r}: {err}") from err
 
 

@@ -23,6 +23,12 @@ def test_field_options_merge_over_the_preset_and_strategy_fields_replace():
         ({"pos_freqs": {"a": 1}}, None, "'pos_freqs' must be of type int, got \\{'a': 1\\}"),
         ({"hexplane": {"channels": 3}}, None, "channels"),
         ({"hexplane": {"feature_dim": "4"}}, None, "'hexplane.feature_dim' must be of type int, got '4'"),
+        ({"time_freqs": -3}, None, "HybridConfig: time_freqs must be >= 0, got -3"),
+        ({"pos_freqs": -1, "feature_dim": 0}, None, "feature_dim must be >= 1, got 0; pos_freqs must be >= 0"),
+        ({"branch_depths": [2, 0]}, None, "branch_depths must be >= 1 each, got \\(2, 0\\)"),
+        ({"scale_bound": float("nan")}, None, "scale_bound must be >= 0 and finite"),
+        ({"hexplane": {"multires": [1, 0]}}, None, "HexPlaneConfig: multires must be >= 1 each"),
+        ({"hexplane": {"time_l1_weight": -1.0}}, None, "time_l1_weight must be finite and >= 0"),
         ([4], None, "field options must be a mapping"),
         (None, {"prune_tiny": 1}, "unknown option\\(s\\) \\['prune_tiny'\\]"),
         (None, {"refine_every": 0}, "refine_every must be >= 1"),
@@ -39,3 +45,7 @@ def test_field_options_are_checked_against_the_method():
         with_overrides(preset("builtin", method="nope"), {"pos_freqs": 4})
     with pytest.raises(ValueError, match="'hexplane' \\(HexPlaneFieldConfig\\) has no option \\['pos_freqs'\\]"):
         with_overrides(preset("builtin", method="hexplane"), {"pos_freqs": 4})
+    with pytest.raises(ValueError, match="HexPlaneFieldConfig: net_width must be >= 1, got 0"):
+        with_overrides(preset("builtin", method="hexplane"), {"net_width": 0})
+    with pytest.raises(ValueError, match="D3DGSConfig: skip must lie in \\[0, depth=4\\), got 4"):
+        with_overrides(preset("builtin", method="mlp"), {"depth": 4, "skip": 4})
