@@ -71,7 +71,7 @@ class OptimConfig:
         sh0: rate of the DC colour coefficients.
         shN: rate of the higher SH coefficients.
         field: rate of the field's networks and feature modules (the ``deformation`` group).
-        grid: rate of the field's grids / planes (parameters named ``*grid*`` or ``*plane*``); ``None`` uses
+        grid: rate of the field's planes (the parameters of its ``HexPlaneEncoder`` modules); ``None`` uses
             ``field``.
         scale_means_lr: multiply the means' rate by the scene scale (3D-GS).
         eps: Adam epsilon.
@@ -107,7 +107,7 @@ class TrainConfig:
         coarse_iterations: first steps with static Gaussians and no field (4D-GS's coarse stage).
         batch_size: views per step.
         seed: seed of initialisation, view sampling and splitting.
-        sh_degree: largest SH degree.
+        sh_degree: largest SH degree, 0 to 3.
         sh_degree_interval: steps between raises of the active SH degree.
         ssim_lambda: weight of D-SSIM in the loss.
         ssim_variant: SSIM of the loss, ``"3dgs"`` (zero padding) or ``"kornia"`` (reflection).
@@ -160,8 +160,8 @@ def _check_config(c: TrainConfig) -> None:
         problems.append(f"coarse_iterations must lie in [0, iterations={c.iterations}], got {c.coarse_iterations}")
     if c.batch_size < 1:
         problems.append(f"batch_size must be >= 1, got {c.batch_size}")
-    if not 0 <= c.sh_degree <= 4:
-        problems.append(f"sh_degree must lie in [0, 4], got {c.sh_degree}")
+    if not 0 <= c.sh_degree <= 3:  # the degrees the renderer has (kgs4d.rasterize.spherical_harmonics)
+        problems.append(f"sh_degree must lie in [0, 3], got {c.sh_degree}")
     if c.sh_degree_interval < 1:
         problems.append(f"sh_degree_interval must be >= 1, got {c.sh_degree_interval}")
     if not 0.0 <= c.ssim_lambda <= 1.0:

@@ -251,6 +251,12 @@ def test_scale_schedule_scales_every_step_count():
         scale_schedule(full, 0)
 
 
+def test_sh_degree_is_one_the_renderer_has():
+    assert dataclasses.replace(preset("builtin"), sh_degree=3).sh_degree == 3
+    with pytest.raises(ValueError, match="sh_degree must lie in \\[0, 3\\], got 4"):
+        dataclasses.replace(preset("builtin"), sh_degree=4)
+
+
 def test_unknown_method_is_a_clear_error(tiny_scene, tiny_config, injected):
     with pytest.raises(ValueError, match="unknown method 'nope'"):
         Trainer(tiny_scene, dataclasses.replace(tiny_config, method="nope"), **injected)
