@@ -124,6 +124,13 @@ def _mapping_options(fixed_intrinsics: bool, seed: int, num_threads: int) -> pyc
     return options
 
 
+def _swap_folders(a: Path, b: Path) -> None:
+    parked = a.with_name(a.name + ".swap")
+    a.rename(parked)
+    b.rename(a)
+    parked.rename(b)
+
+
 def _database_summary(database: Path) -> str:
     import pycolmap
 
@@ -179,7 +186,9 @@ def run_sfm(
             f"{image_dir}: SfM registered {best.num_reg_images()} of {len(names)} images, fewer than the "
             f"{required} required (min_registered={min_registered}); see docs/colmap.md"
         )
-    sparse = sparse_root / str(index)
+    sparse = sparse_root / "0"
+    if index != 0:  # the best model becomes sparse/0, the folder that load_colmap(work_dir) reads
+        _swap_folders(sparse, sparse_root / str(index))
     if undistort and _distorted_cameras(best):
         sparse, _ = undistort_colmap_model(sparse, image_dir, work_dir / "undistorted")
     return sparse

@@ -351,7 +351,8 @@ def run_sfm(
     """Structure from motion on the CPU with pycolmap: SIFT features, matching, incremental mapping, undistortion.
 
     The database and models go to ``work_dir`` (``database.db``, ``sparse/<k>/``; ``undistorted/`` when the
-    model has distortion); earlier results there are replaced. With known ``intrinsics`` the camera is a
+    model has distortion); earlier results there are replaced. The model with the most registered images is
+    ``sparse/0``, the one :func:`load_colmap` finds in ``work_dir``. With known ``intrinsics`` the camera is a
     ``PINHOLE`` (or ``SIMPLE_PINHOLE``) held fixed by the mapper; without, COLMAP estimates a ``SIMPLE_RADIAL``
     camera by default, and the model is undistorted to ``PINHOLE`` at the end.
 

@@ -194,3 +194,33 @@ def test_run_sfm_argument_errors(tmp_path: Path) -> None:
     with pytest.raises(ColmapError, match="min_registered"):
         run_sfm(tmp_path, tmp_path / "work", min_registered=1.5)
     assert not (tmp_path / "work").exists()  # argument errors come before any work
+
+
+def test_the_best_of_several_models_is_sparse_0(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
+    """When mapping splits the images into several models, the one registering most is moved to sparse/0."""
+    import pycolmap
+
+    from kgs4d.data import _sfm
+
+    class Model:
+        def __init__(self, registered: int) -> None:
+            self.registered = registered
+
+        def num_reg_images(self) -> int:
+            return self.registered
+
+    def mapping(database, image_dir, sparse_root, options):  # two models, the larger one second
+        models = {0: Model(2), 1: Model(3)}
+        for k, model in models.items():
+            (sparse_root / str(k)).mkdir()
+            (sparse_root / str(k) / "registered.txt").write_text(str(model.registered))
+        return models
+
+    for i in range(4):
+        Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / f"img_{i}.png")
+    monkeypatch.setattr(_sfm, "_extract_and_match", lambda *args: None)
+    monkeypatch.setattr(pycolmap, "incremental_mapping", mapping)
+    sparse = run_sfm(tmp_path, tmp_path / "work", min_registered=3, undistort=False)
+    assert sparse == tmp_path / "work" / "sparse" / "0"
+    assert (sparse / "registered.txt").read_text() == "3"
+    assert (tmp_path / "work" / "sparse" / "1" / "registered.txt").read_text() == "2"
