@@ -6,7 +6,7 @@ Kornia's channels-first ``[B, 3, H, W]`` exactly once, in :func:`to_bchw`.
 Two SSIMs are provided and always named:
 
 - :func:`ssim_3dgs`: the variant 3D-GS and 4D-GS train with and report (11x11 Gaussian window, sigma 1.5, zero
-  padding, averaged over the full map), built on :func:`kornia.filters.filter2d`. kgs4d trains with it and
+  padding, averaged over the full map), built on :func:`kornia.filters.filter2d_separable`. kgs4d trains with it and
   reports it as ``ssim`` so that numbers compare with the paper's tables.
 - :func:`ssim_kornia`: :func:`kornia.metrics.ssim` (reflection padding), reported as ``ssim_kornia``.
 """

@@ -5,8 +5,9 @@ Tiles are grouped into chunks of similar intersection counts; each chunk is eval
 chunk, never ``N x H x W``. The backward recomputes each chunk instead of keeping an autograd tape.
 
 Per pixel: ``alpha = min(0.99, opacity * exp(-power))`` with ``power = 0.5 (a dx^2 + c dy^2) + b dx dy`` and
-``(dx, dy) = mean2d - (x + 0.5, y + 0.5)``; a pair is skipped when ``power < 0``, ``alpha < 1/255`` or the pixel
-centre lies outside the Gaussian's ``radii`` box; compositing stops before the first Gaussian that would bring
+``(dx, dy) = mean2d - (x + 0.5, y + 0.5)``; a pair is skipped when ``alpha < 1/255`` or the pixel centre lies
+outside the Gaussian's ``radii`` box (unlike gsplat, ``power < 0``, which only rounding gives, is not skipped:
+see :mod:`kgs4d.rasterize._tile_math`); compositing stops before the first Gaussian that would bring
 the transmittance to ``<= 1e-4`` (gsplat semantics: it and all after it are excluded).
 """
 
