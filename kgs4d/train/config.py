@@ -18,6 +18,7 @@ __all__ = [
     "OptimConfig",
     "StrategyConfig",
     "TrainConfig",
+    "check_device",
     "config_from_dict",
     "config_to_dict",
     "with_overrides",
@@ -182,8 +183,25 @@ def _check_config(c: TrainConfig) -> None:
         lr = getattr(c.optim, name)
         if lr is not None and (lr.init <= 0 or (lr.final is not None and lr.final <= 0)):
             problems.append(f"optim.{name} learning rates must be > 0, got {lr}")
+    try:
+        torch.device(c.device)
+    except (RuntimeError, TypeError):
+        problems.append(f"device {c.device!r} is not a torch device (e.g. 'cpu', 'cuda', 'cuda:1')")
     if problems:
         raise ValueError("invalid TrainConfig: " + "; ".join(problems))
+
+
+def check_device(device: str) -> None:
+    """ValueError unless this machine has ``device`` (a config may name one it lacks: a model trained elsewhere).
+
+    Raises:
+        ValueError: ``"cuda"`` (or ``"cuda:k"``) without a usable CUDA device, or ``k`` beyond the device count.
+    """
+    kind = torch.device(device)
+    if kind.type == "cuda" and not torch.cuda.is_available():
+        raise ValueError(f"device {device!r}, but this torch has no usable CUDA device; train with device 'cpu'")
+    if kind.type == "cuda" and kind.index is not None and kind.index >= torch.cuda.device_count():
+        raise ValueError(f"device {device!r}, but this machine has {torch.cuda.device_count()} CUDA device(s)")
 
 
 def config_to_dict(config: TrainConfig) -> dict[str, Any]:
@@ -200,6 +218,10 @@ def with_overrides(
 ) -> TrainConfig:
     """The config with field options merged over its ``field_overrides`` and strategy fields replaced, checked now.
 
+    A nested option merges with the config's own (``{"hexplane": {"feature_dim": 8}}`` keeps the preset's
+    HexPlane resolution). ``field_options`` must all be options of the method's field (unlike a preset's, which
+    may size the sub-configs of other methods too). The device is checked too (:func:`check_device`).
+
     Args:
         config: the config (e.g. a preset).
         field_options: options of the method's field config (``{"pos_freqs": 4}`` for ``hybrid``).
@@ -209,22 +231,32 @@ def with_overrides(
         The new config.
 
     Raises:
-        ValueError: an option the field or the strategy does not have, or a bad value; the message names it.
+        ValueError: a device this machine lacks, an unknown method (with field options), an option the field or
+            the strategy does not have, or a bad value; the message names it.
     """
     from kgs4d.train.setup import check_field_options
 
+    check_device(config.device)
     for what, options in (("field", field_options), ("strategy", strategy_options)):
         if options is not None and not isinstance(options, Mapping):
             raise ValueError(f"{what} options must be a mapping of option to value, got {options!r}")
-    if field_options:
-        merged = {**config.field_overrides, **field_options}
-        check_field_options(config.method, merged)
-        config = dataclasses.replace(config, field_overrides=merged)
+    if field_options:  # without, a method outside the registry (with its own field factory) is fine here
+        config = dataclasses.replace(config, field_overrides=_merged(config.field_overrides, field_options))
+        check_field_options(config.method, config.field_overrides, given=field_options)
     if strategy_options:
         current = {f.name: getattr(config.strategy, f.name) for f in dataclasses.fields(config.strategy)}
         strategy = _build(DefaultStrategy, {**current, **strategy_options}, "strategy")
         config = dataclasses.replace(config, strategy=strategy)
     return config
+
+
+def _merged(base: Mapping[str, Any], new: Mapping[str, Any]) -> dict[str, Any]:
+    """``{**base, **new}``, except that a mapping in both is merged the same way, one level down."""
+    out = dict(base)
+    for key, value in new.items():
+        both = isinstance(value, Mapping) and isinstance(out.get(key), Mapping)
+        out[key] = {**out[key], **value} if both else value
+    return out
 
 
 def config_from_dict(data: Mapping[str, Any]) -> TrainConfig:

@@ -2,8 +2,9 @@
 
 from __future__ import annotations
 
+import dataclasses
 import math
-from collections.abc import Callable, Mapping
+from collections.abc import Callable, Collection, Mapping
 from typing import Any
 
 import torch
@@ -37,8 +38,15 @@ def default_field_factory(
     return features.build_field(method, check_field_options(method, overrides), bounds)
 
 
-def check_field_options(method: str, overrides: Mapping[str, Any]) -> Any:
+def check_field_options(method: str, overrides: Mapping[str, Any], *, given: Collection[str] = ()) -> Any:
     """Check field options against the method's config without building the field (its grids may be large).
+
+    Args:
+        method: a name of :data:`kgs4d.features.FIELDS`.
+        overrides: options of its field config.
+        given: the options the user gave; a sub-config the method does not have (``hexplane`` for ``mlp``) is an
+            error among them, while among the others (a preset's) it is left out, so that one preset sizes the
+            grids of every grid-based method.
 
     Returns:
         The config that the field is built from (:func:`kgs4d.features.field_config`).
@@ -52,20 +60,25 @@ def check_field_options(method: str, overrides: Mapping[str, Any]) -> Any:
     if method not in features.FIELDS:
         raise ValueError(f"unknown method {method!r}; known methods: {sorted(features.FIELDS)}")
     try:
-        return features.field_config(method, **_nested_overrides(features, method, overrides))
+        return features.field_config(method, **_nested_overrides(features, method, overrides, given))
     except (TypeError, ValueError) as err:
         raise ValueError(f"invalid field options for method {method!r}: {err}") from err
 
 
-def _nested_overrides(features: Any, method: str, overrides: Mapping[str, Any]) -> dict[str, Any]:
-    """The options without the mappings for a sub-config the method does not have.
+def _nested_overrides(
+    features: Any, method: str, overrides: Mapping[str, Any], given: Collection[str]
+) -> dict[str, Any]:
+    """The options without the mappings, not in ``given``, for a sub-config that another method has and this one lacks.
 
-    A mapping names a sub-config (e.g. ``hexplane``); methods without it (``static``, ``mlp``) do not take it, so
-    presets can size the grids of every grid-based method at once. The registry converts and checks the rest
-    (:func:`kgs4d.features.field_config`: configs stay plain data on disk).
+    Such a mapping (e.g. ``hexplane`` for ``static`` or ``mlp``) is left out, so that presets can size the grids
+    of every grid-based method at once; any other name, misspelt ones included, goes on to the registry, which
+    converts and checks it (:func:`kgs4d.features.field_config`: configs stay plain data on disk).
     """
     default = features.field_config(method)
-    return {k: v for k, v in overrides.items() if not isinstance(v, Mapping) or hasattr(default, k)}
+    configs = [features.field_config(name) for name in features.FIELDS]
+    nested = {f.name for c in configs for f in dataclasses.fields(c) if dataclasses.is_dataclass(getattr(c, f.name))}
+    foreign = {k for k, v in overrides.items() if isinstance(v, Mapping) and k in nested and not hasattr(default, k)}
+    return {k: v for k, v in overrides.items() if k not in foreign - set(given)}
 
 
 def default_init_fn(points: PointCloud, sh_degree: int, opacity: float) -> dict[str, torch.Tensor]:

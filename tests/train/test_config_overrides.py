@@ -1,6 +1,7 @@
 import dataclasses
 
 import pytest
+import torch
 
 from kgs4d.train import preset, with_overrides
 from kgs4d.train.presets import SMALL_GRID
@@ -49,3 +50,28 @@ def test_field_options_are_checked_against_the_method():
         with_overrides(preset("builtin", method="hexplane"), {"net_width": 0})
     with pytest.raises(ValueError, match="D3DGSConfig: skip must lie in \\[0, depth=4\\), got 4"):
         with_overrides(preset("builtin", method="mlp"), {"depth": 4, "skip": 4})
+
+
+def test_a_nested_option_merges_with_the_presets():
+    base = preset("builtin", method="hybrid")
+    merged = with_overrides(base, {"hexplane": {"feature_dim": 8}}).field_overrides["hexplane"]
+    assert merged == {**base.field_overrides["hexplane"], "feature_dim": 8}  # the preset's small grid is kept
+
+
+def test_a_given_sub_config_must_be_the_methods():
+    """A preset's ``hexplane`` is left out for ``mlp``; the same given by the user, or a misspelt one, is an error."""
+    mlp = preset("builtin", method="mlp")
+    assert "hexplane" in mlp.field_overrides and with_overrides(mlp, {"depth": 4, "skip": 2}).field_overrides["depth"]
+    with pytest.raises(ValueError, match="'mlp' \\(D3DGSConfig\\) has no option \\['hexplane'\\]"):
+        with_overrides(mlp, {"hexplane": {"feature_dim": 4}})
+    with pytest.raises(ValueError, match="has no option \\['hexplan'\\]"):
+        with_overrides(preset("builtin", method="hybrid"), {"hexplan": {"feature_dim": 4}})
+
+
+def test_the_device_is_checked():
+    with pytest.raises(ValueError, match="device 'gpu0' is not a torch device"):
+        dataclasses.replace(preset("builtin"), device="gpu0")
+    cuda = dataclasses.replace(preset("builtin"), device="cuda:7")  # a model trained elsewhere still loads
+    if torch.cuda.device_count() < 8:
+        with pytest.raises(ValueError, match="device 'cuda:7', but this"):
+            with_overrides(cuda)
