@@ -21,11 +21,28 @@ KEYS = ("psnr", "ssim", "ms_ssim", "train_time_s", "fps", "num_gaussians", "stor
 
 
 def load_runs(root: Path) -> dict[str, dict[str, dict]]:
-    """``scene -> method -> metrics`` of every ``*/metrics.json`` under ``root``."""
+    """``scene -> method -> metrics`` of every ``*/metrics.json`` under ``root`` that ``train_dnerf.py`` wrote.
+
+    Other ``metrics.json`` (no ``scene``: a ``kgs4d train`` run, the demo) are skipped with a warning.
+
+    Raises:
+        ValueError: two runs of one scene and method (seeds, variants): which one a row shows would be arbitrary.
+    """
     runs: dict[str, dict[str, dict]] = defaultdict(dict)
+    folders: dict[tuple[str, str], Path] = {}
     for path in sorted(root.glob("*/metrics.json")):
         record = json.loads(path.read_text())
-        runs[record["scene"]][record["method"]] = record
+        if not {"scene", "method"} <= set(record):
+            print(f"{path}: skipped, not a train_dnerf.py run (no scene or method)", file=sys.stderr)
+            continue
+        key = (record["scene"], record["method"])
+        if key in folders:
+            raise ValueError(
+                f"{folders[key]} and {path.parent} are both {key[1]} on {key[0]}; put runs to compare in their "
+                "own --runs folder"
+            )
+        folders[key] = path.parent
+        runs[key[0]][key[1]] = record
     return dict(runs)
 
 
@@ -85,7 +102,11 @@ def main(argv: list[str] | None = None) -> int:
     parser.add_argument("--methods", nargs="+", default=["hybrid", "hexplane"])
     parser.add_argument("--chart", type=Path, default=None, help="write PSNR against training time to this PNG")
     args = parser.parse_args(argv)
-    runs = load_runs(args.runs)
+    try:
+        runs = load_runs(args.runs)
+    except ValueError as err:
+        print(f"{args.runs}: {err}", file=sys.stderr)
+        return 1
     if not runs:
         print(f"{args.runs}: no */metrics.json found", file=sys.stderr)
         return 1
@@ -101,6 +122,9 @@ def main(argv: list[str] | None = None) -> int:
             for m in args.methods
             if m in r and r[m].get("curve")
         }
+        if not series:
+            print(f"no curves of {args.methods} to chart; {args.chart} not written", file=sys.stderr)
+            return 1
         quality_time_chart(series, args.chart, title="D-NeRF test PSNR vs training time, per scene and method")
     return 0
 

@@ -80,7 +80,7 @@ def run(args: argparse.Namespace) -> dict:
     from kgs4d.train import Trainer, config_to_dict
 
     preset_name, downscale = PROTOCOLS[args.preset]
-    downscale = args.downscale or downscale
+    downscale = args.downscale if args.downscale is not None else downscale
     scene = load_dnerf(args.data / args.scene, downscale=downscale, background="white")
     config = build_config(
         preset_name, args.method, args.iterations, args.device, args.seed, args.field, args.scale_schedule,
@@ -148,10 +148,16 @@ def main(argv: list[str] | None = None) -> int:
     for option, rate in (("--grid-lr", args.grid_lr), ("--field-lr", args.field_lr)):
         if rate is not None and not rate > 0:
             parser.error(f"{option} must be a learning rate > 0, got {rate}")
-    try:
+    from kgs4d.features import FIELDS
+
+    if args.method not in FIELDS:
+        parser.error(f"unknown --method {args.method!r}; known methods: {', '.join(FIELDS)}")
+    if args.downscale is not None and args.downscale < 1:
+        parser.error(f"--downscale must be >= 1, got {args.downscale}")
+    try:  # every option is checked before the scene is read
         build_config(
-            PROTOCOLS[args.preset][0], args.method, None, args.device, args.seed, args.field,
-            strategy_overrides=args.strategy,
+            PROTOCOLS[args.preset][0], args.method, args.iterations, args.device, args.seed, args.field,
+            args.scale_schedule, args.field_precision, args.max_gaussians, args.grid_lr, args.field_lr, args.strategy,
         )  # fmt: skip
     except ValueError as err:
         parser.error(str(err))

@@ -90,6 +90,36 @@ def test_train_dnerf_rejects_unknown_strategy_and_field_options(tmp_path, capsys
     assert "has no option ['pos_freq']" in capsys.readouterr().err
 
 
+@pytest.mark.parametrize(
+    ("options", "message"),
+    [
+        (["--method", "foo"], "unknown --method 'foo'"),
+        (["--downscale", "0"], "--downscale must be >= 1, got 0"),
+        (["--iterations", "0"], "iterations must be >= 1"),
+        (["--max-gaussians", "-5"], "max_gaussians must be >= 0"),
+        (["--device", "gpu0"], "device 'gpu0' is not a torch device"),
+    ],
+)
+def test_train_dnerf_checks_every_option_before_reading_data(options, message, tmp_path, capsys):
+    with pytest.raises(SystemExit):  # tmp_path holds no scene: a check after reading would fail on the data instead
+        _bench().main(["--data", str(tmp_path), "--scene", "none", *options])
+    assert message in capsys.readouterr().err
+
+
+def test_dnerf_table_refuses_two_runs_of_one_scene_and_method(tmp_path, capsys):
+    table = load_benchmark("dnerf_table")
+    record = {"scene": "lego", "method": "hybrid", "psnr": 30.0, "curve": []}
+    for name, content in (("a", record), ("b", record), ("_train", {"method": "hybrid", "psnr": 1.0})):
+        (tmp_path / name).mkdir()
+        (tmp_path / name / "metrics.json").write_text(json.dumps(content))
+    assert table.main(["--runs", str(tmp_path)]) == 1
+    err = capsys.readouterr().err
+    assert "_train/metrics.json: skipped" in err and "a and " in err and "are both hybrid on lego" in err
+    (tmp_path / "b" / "metrics.json").unlink()
+    assert table.main(["--runs", str(tmp_path), "--chart", str(tmp_path / "c.png")]) == 1  # no curves
+    assert "no curves" in capsys.readouterr().err and not (tmp_path / "c.png").exists()
+
+
 def test_psnr_at_interpolates_the_curve():
     table = load_benchmark("dnerf_table")
     curve = [[10.0, 20.0], [20.0, 26.0]]
