@@ -14,7 +14,9 @@ from typing import TYPE_CHECKING
 import numpy as np
 import torch
 
-from kgs4d.data.colmap import IMAGE_SUFFIXES, ColmapError, _distorted_cameras, undistort_colmap_model
+from kgs4d.data._common import probe_sizes
+from kgs4d.data.colmap import ColmapError, _distorted_cameras, list_images, undistort_colmap_model
+from kgs4d.data.validate import DatasetError
 
 if TYPE_CHECKING:
     import pycolmap
@@ -22,16 +24,8 @@ if TYPE_CHECKING:
 __all__ = ["list_images", "required_registered", "run_sfm"]
 
 _MATCHERS = ("exhaustive", "sequential")
-
-
-def list_images(image_dir: Path) -> list[str]:
-    """Names of the image files directly inside a folder, sorted."""
-    if not image_dir.is_dir():
-        raise ColmapError(f"{image_dir}: image folder does not exist")
-    names = sorted(p.name for p in image_dir.iterdir() if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES)
-    if not names:
-        raise ColmapError(f"{image_dir}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
-    return names
+_MIN_IMAGES = 3
+"""The fewest images the mapper makes a model of (its ``min_model_size``)."""
 
 
 def required_registered(min_registered: float | int, n_images: int) -> int:
@@ -45,6 +39,30 @@ def required_registered(min_registered: float | int, n_images: int) -> int:
     if not 0.0 < min_registered <= 1.0:
         raise ColmapError(f"min_registered as a fraction must lie in (0, 1], got {min_registered}")
     return max(2, math.ceil(min_registered * n_images - 1e-9))
+
+
+def _check_camera_model(camera_model: str) -> None:
+    import pycolmap
+
+    known = [name for name in pycolmap.CameraModelId.__members__ if name != "INVALID"]
+    if camera_model not in known:
+        raise ColmapError(f"unknown camera model {camera_model!r}; known: {', '.join(known)}")
+
+
+def _check_inputs(image_dir: Path, names: list[str], required: int, min_registered: float | int, single: bool) -> None:
+    """Checks of the images before any work: enough of them, and one size when they share a camera."""
+    if len(names) < _MIN_IMAGES:
+        raise ColmapError(f"{image_dir}: SfM needs at least {_MIN_IMAGES} images, found {len(names)}")
+    if required > len(names):
+        raise ColmapError(f"{image_dir}: min_registered={min_registered} is more than the {len(names)} images")
+    if single:
+        try:
+            probe_sizes([image_dir / name for name in names], image_dir)
+        except DatasetError as err:  # COLMAP would skip such images with a log line only
+            raise ColmapError(
+                f"{err} (single_camera=True needs readable images of one size: fix, remove or resize them, or pass "
+                "single_camera=False)"
+            ) from None
 
 
 def _camera_params(camera_model: str, intrinsics: torch.Tensor | np.ndarray) -> str:
@@ -114,7 +132,7 @@ def _mapping_options(fixed_intrinsics: bool, seed: int, num_threads: int) -> pyc
     options = pycolmap.IncrementalPipelineOptions()
     options.random_seed = seed
     options.num_threads = num_threads
-    options.min_model_size = 3  # kgs4d checks the number of registered images itself
+    options.min_model_size = _MIN_IMAGES  # kgs4d checks the number of registered images itself
     if fixed_intrinsics:
         options.ba_refine_focal_length = False
         options.ba_refine_principal_point = False
@@ -129,6 +147,20 @@ def _swap_folders(a: Path, b: Path) -> None:
     a.rename(parked)
     b.rename(a)
     parked.rename(b)
+
+
+def _check_extracted(database: Path, image_dir: Path, names: list[str]) -> None:
+    """Every image must be in the database: COLMAP skips the files it cannot read with a log line only."""
+    import pycolmap
+
+    with pycolmap.Database.open(database) as db:
+        found = {image.name for image in db.read_all_images()}
+    skipped = [name for name in names if name not in found]
+    if skipped:
+        raise ColmapError(
+            f"{image_dir}: COLMAP could not read {len(skipped)} of {len(names)} images ({', '.join(skipped[:3])}; "
+            "see its log): fix or remove them"
+        )
 
 
 def _database_summary(database: Path) -> str:
@@ -160,7 +192,9 @@ def run_sfm(
     names = list_images(image_dir)
     required = required_registered(min_registered, len(names))
     model = camera_model or ("PINHOLE" if intrinsics is not None else "SIMPLE_RADIAL")
+    _check_camera_model(model)
     params = _camera_params(model, intrinsics) if intrinsics is not None else ""
+    _check_inputs(image_dir, names, required, min_registered, single_camera)
     work_dir.mkdir(parents=True, exist_ok=True)
     database, sparse_root = work_dir / "database.db", work_dir / "sparse"
     database.unlink(missing_ok=True)
@@ -169,12 +203,15 @@ def run_sfm(
     settings = _Settings(model, params, single_camera, matcher, max_image_size, seed, num_threads)
     try:
         _extract_and_match(database, image_dir, names, settings)
+        _check_extracted(database, image_dir, names)
         pycolmap.set_random_seed(seed)
         models = pycolmap.incremental_mapping(
             database, image_dir, sparse_root, _mapping_options(intrinsics is not None, seed, num_threads)
         )
-    except (ValueError, RuntimeError) as err:
-        raise ColmapError(f"{image_dir}: COLMAP failed ({err})") from err
+    except ColmapError:
+        raise
+    except Exception as err:  # pycolmap's errors, whatever their type
+        raise ColmapError(f"{image_dir}: COLMAP failed ({type(err).__name__}: {err})") from err
     if not models:
         raise ColmapError(
             f"{image_dir}: mapping produced no model from {len(names)} images ({_database_summary(database)}); "

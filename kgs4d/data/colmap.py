@@ -10,6 +10,10 @@ corrupts the heap on the next PNG save. See ``docs/colmap.md``.
 
 from __future__ import annotations
 
+import json
+import re
+import shutil
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING, Literal
@@ -29,8 +33,8 @@ from kgs4d.data._common import (
     scale_intrinsics,
 )
 from kgs4d.data.frame import Frame, PointCloud, Scene
-from kgs4d.data.images import downscaled_size, image_size
-from kgs4d.data.validate import DatasetError
+from kgs4d.data.images import downscaled_size, image_size, read_image
+from kgs4d.data.validate import DatasetError, check_pose
 
 if TYPE_CHECKING:
     import pycolmap
@@ -42,6 +46,7 @@ __all__ = [
     "find_sparse_model",
     "frames_from_reconstruction",
     "is_colmap",
+    "list_images",
     "load_colmap",
     "read_colmap_model",
     "run_sfm",
@@ -53,10 +58,15 @@ IMAGE_SUFFIXES = (".jpg", ".jpeg", ".png", ".bmp", ".tif", ".tiff")
 """Suffixes (lower case) of the files taken as images."""
 
 TimeMode = Literal["order", "zero"]
-"""How frames get their time: ``"order"`` gives ``i / (n - 1)`` in sorted image-name order (a monocular
-video), ``"zero"`` gives every frame time 0 (a static scene)."""
+"""How frames get their time: ``"order"`` gives the image at place ``i`` of the ``n`` images of the image folder
+(in :func:`list_images` order) the time ``i / (n - 1)`` (a monocular video), ``"zero"`` gives every frame time 0
+(a static scene)."""
 
 _MODEL_FILES = ("cameras", "images", "points3D")
+_MIN_RECORD_BYTES = (48, 73, 51)
+"""Smallest record of ``cameras.bin`` (3 parameters), ``images.bin`` (an empty name, no 2D points) and
+``points3D.bin`` (an empty track)."""
+_UNDISTORT_STAMP = "kgs4d_undistort.json"
 _PINHOLE = ("SIMPLE_PINHOLE", "PINHOLE")
 _PINHOLE_FAMILY = ("SIMPLE_RADIAL", "RADIAL", "OPENCV", "FULL_OPENCV")
 
@@ -65,12 +75,49 @@ class ColmapError(DatasetError):
     """A COLMAP model, image folder or SfM run that kgs4d cannot use; the message names the path and the problem."""
 
 
+def _natural_key(name: str) -> tuple[str, str]:
+    """Sort key comparing runs of digits as numbers, so that ``frame_2`` comes before ``frame_10``."""
+    return re.sub("[0-9]+", lambda digits: digits.group().rjust(20, "0"), name), name
+
+
+def list_images(image_dir: Path) -> list[str]:
+    """Names of the image files directly inside a folder (hidden files left out), in natural order.
+
+    Natural order compares runs of digits as numbers: ``frame_2`` comes before ``frame_10``.
+
+    Args:
+        image_dir: the folder.
+
+    Returns:
+        File names with a suffix of :data:`IMAGE_SUFFIXES`.
+    """
+    if not image_dir.is_dir():
+        raise ColmapError(f"{image_dir}: image folder does not exist")
+    names = [
+        p.name
+        for p in image_dir.iterdir()
+        if p.is_file() and p.suffix.lower() in IMAGE_SUFFIXES and not p.name.startswith(".")
+    ]
+    if not names:
+        raise ColmapError(f"{image_dir}: no images ({', '.join(IMAGE_SUFFIXES)}) in the folder")
+    return sorted(names, key=_natural_key)
+
+
 def _has_model(folder: Path) -> bool:
     return all((folder / f"{n}.bin").is_file() or (folder / f"{n}.txt").is_file() for n in _MODEL_FILES)
 
 
+def _numbered_models(root: Path) -> list[Path]:
+    """The folders ``root/sparse/<k>`` (``k`` a number) that hold a model, by ``k``."""
+    sparse = root / "sparse"
+    if not sparse.is_dir():
+        return []
+    found = [p for p in sparse.iterdir() if re.fullmatch("[0-9]+", p.name) and _has_model(p)]
+    return sorted(found, key=lambda p: int(p.name))
+
+
 def is_colmap(root: Path) -> bool:
-    """A COLMAP project: images/ and a sparse model (cameras, images, points3D as .bin or .txt) in sparse/0 or sparse.
+    """A COLMAP project: images/ and a model (cameras, images, points3D .bin or .txt) in sparse/<k> or sparse.
 
     Args:
         root: the dataset folder.
@@ -79,26 +126,58 @@ def is_colmap(root: Path) -> bool:
         Whether the folder holds that layout.
     """
     root = Path(root)
-    return (root / "images").is_dir() and (_has_model(root / "sparse" / "0") or _has_model(root / "sparse"))
+    return (root / "images").is_dir() and (bool(_numbered_models(root)) or _has_model(root / "sparse"))
 
 
 def find_sparse_model(root: Path) -> Path:
-    """The sparse model of a COLMAP project: ``root/sparse/0``, ``root/sparse`` or ``root`` itself.
+    """The sparse model of a COLMAP project: the largest ``root/sparse/<k>``, else ``root/sparse`` or ``root``.
+
+    COLMAP numbers the models of one run in the order it makes them, not by size: of several ``sparse/<k>``
+    the one that registers the most images is taken (the lowest ``k`` of a tie), with a warning naming the sizes.
 
     Args:
         root: project folder.
 
     Returns:
-        The first of these folders that holds ``cameras``, ``images`` and ``points3D`` (``.bin`` or ``.txt``).
+        The folder of the model, which holds ``cameras``, ``images`` and ``points3D`` (``.bin`` or ``.txt``).
     """
     root = Path(root)
-    for folder in (root / "sparse" / "0", root / "sparse", root):
+    numbered = _numbered_models(root)
+    if len(numbered) > 1:
+        sizes = {folder: _read_reconstruction(folder).num_reg_images() for folder in numbered}
+        best = max(numbered, key=lambda folder: sizes[folder])
+        listed = ", ".join(f"sparse/{folder.name} {n}" for folder, n in sizes.items())
+        warnings.warn(
+            f"{root / 'sparse'}: {len(numbered)} models, registering {listed} images; reading sparse/{best.name}, "
+            "the largest (pass sparse_dir to choose another)",
+            stacklevel=3,  # the caller of load_colmap
+        )
+        return best
+    for folder in (*numbered, root / "sparse", root):
         if _has_model(folder):
             return folder
     raise ColmapError(
-        f"{root}: no COLMAP sparse model (cameras, images, points3D as .bin or .txt) in sparse/0, sparse or the "
+        f"{root}: no COLMAP sparse model (cameras, images, points3D as .bin or .txt) in sparse/<k>, sparse or the "
         "folder itself"
     )
+
+
+def _check_binary_sizes(sparse_dir: Path) -> None:
+    """Check the record count in the header of each binary model file against the file's size.
+
+    pycolmap reads on past the end of a truncated file, and may then try to allocate gigabytes.
+    """
+    paths = [sparse_dir / f"{n}.bin" for n in _MODEL_FILES]
+    if not all(path.is_file() for path in paths):
+        return  # COLMAP reads the text files then
+    for path, record in zip(paths, _MIN_RECORD_BYTES, strict=True):
+        size = path.stat().st_size
+        with path.open("rb") as f:
+            header = f.read(8)
+        count = int.from_bytes(header, "little") if len(header) == 8 else None
+        if count is None or 8 + count * record > size:
+            announced = f"the {count} records its header announces" if count is not None else "its header"
+            raise ColmapError(f"{path}: the file ({size} bytes) is too short for {announced}; is it truncated?")
 
 
 def _read_reconstruction(sparse_dir: Path) -> pycolmap.Reconstruction:
@@ -107,10 +186,11 @@ def _read_reconstruction(sparse_dir: Path) -> pycolmap.Reconstruction:
     if not _has_model(sparse_dir):
         missing = [n for n in _MODEL_FILES if not any((sparse_dir / f"{n}{s}").is_file() for s in (".bin", ".txt"))]
         raise ColmapError(f"{sparse_dir}: not a COLMAP sparse model, missing {', '.join(missing)} (.bin or .txt)")
+    _check_binary_sizes(sparse_dir)
     try:
         return pycolmap.Reconstruction(sparse_dir)
-    except (ValueError, RuntimeError) as err:
-        raise ColmapError(f"{sparse_dir}: cannot read the COLMAP model ({err})") from err
+    except Exception as err:  # pycolmap raises ValueError, IndexError, MemoryError, ... on a bad model
+        raise ColmapError(f"{sparse_dir}: cannot read the COLMAP model ({type(err).__name__}: {err})") from err
 
 
 def _is_pinhole(camera: pycolmap.Camera) -> bool:
@@ -123,6 +203,64 @@ def _distorted_cameras(reconstruction: pycolmap.Reconstruction) -> list[str]:
     return [f"camera {i} ({c.model_name})" for i, c in sorted(reconstruction.cameras.items()) if not _is_pinhole(c)]
 
 
+def _registered_images(reconstruction: pycolmap.Reconstruction, source: str) -> list[pycolmap.Image]:
+    """The registered images of a model, in natural name order."""
+    images = [reconstruction.image(i) for i in reconstruction.reg_image_ids()]
+    if not images:
+        raise ColmapError(f"{source}: the model has no registered images")
+    return sorted(images, key=lambda im: _natural_key(im.name))
+
+
+def _check_images(
+    reconstruction: pycolmap.Reconstruction, image_dir: Path, source: str, *, decode: bool = False
+) -> list[pycolmap.Image]:
+    """Check the files of the registered images: each exists, has its camera's size and, with ``decode``, decodes.
+
+    Returns:
+        The registered images, in natural name order.
+    """
+    images = _registered_images(reconstruction, source)
+    missing = [im.name for im in images if not (image_dir / im.name).is_file()]
+    if missing:
+        raise ColmapError(f"{image_dir}: {len(missing)} of {len(images)} images of {source} are missing: {missing[:3]}")
+    for image in images:
+        camera = reconstruction.camera(image.camera_id)
+        path, size = image_dir / image.name, (int(camera.width), int(camera.height))
+        try:
+            found = image_size(path)
+            if decode and found == size:
+                read_image(path)
+        except DatasetError as err:
+            raise ColmapError(str(err)) from None
+        if found != size:
+            raise ColmapError(
+                f"{path}: image is {found[0]}x{found[1]}, but {source} gives its camera {size[0]}x{size[1]}"
+            )
+    return images
+
+
+def _calibration(camera: pycolmap.Camera, source: str) -> np.ndarray:
+    """A camera's calibration matrix, checked to be finite with ``fx, fy > 0``."""
+    K = np.asarray(camera.calibration_matrix(), dtype=np.float64)
+    if not np.isfinite(K).all() or K[0, 0] <= 0 or K[1, 1] <= 0:
+        raise ColmapError(
+            f"{source}: camera {camera.camera_id} has the calibration matrix {K.tolist()}; it must be finite with "
+            "fx, fy > 0"
+        )
+    return K
+
+
+def _point_cloud(reconstruction: pycolmap.Reconstruction, source: str) -> PointCloud:
+    ids = sorted(reconstruction.points3D)
+    points = [reconstruction.points3D[pid] for pid in ids]
+    xyz = np.array([p.xyz for p in points], dtype=np.float32).reshape(-1, 3)
+    bad = np.flatnonzero(~np.isfinite(xyz).all(axis=1))
+    if bad.size:
+        raise ColmapError(f"{source}: {bad.size} of {len(ids)} points3D are not finite (point {ids[bad[0]]})")
+    rgb = np.array([p.color for p in points], dtype=np.float32).reshape(-1, 3) / 255.0
+    return PointCloud(torch.from_numpy(xyz), torch.from_numpy(rgb))
+
+
 def frames_from_reconstruction(
     reconstruction: pycolmap.Reconstruction,
     image_dir: Path,
@@ -130,8 +268,9 @@ def frames_from_reconstruction(
     times: TimeMode = "order",
     downscale: int = 1,
     source: str = "model",
+    names: Sequence[str] | None = None,
 ) -> tuple[list[Frame], PointCloud]:
-    """Frames of the registered images (sorted by name) and the coloured 3D points of a pinhole model.
+    """Frames of the registered images (in natural name order) and the coloured 3D points of a pinhole model.
 
     Args:
         reconstruction: a pycolmap reconstruction whose cameras have no distortion.
@@ -139,10 +278,14 @@ def frames_from_reconstruction(
         times: how frames get their time, see :data:`TimeMode`.
         downscale: integer factor to shrink images by when they are read; K follows.
         source: what to call the model in error messages (its folder).
+        names: the files of the image folder (:func:`list_images`) for ``times="order"``: a frame's time is its
+            image's place among them (and the registered images), so that images that did not register leave
+            gaps instead of shifting the times of later frames. ``None``: the registered images alone.
 
     Returns:
         ``(frames, points)``: frames with ``image_path`` set (images are read on access; their headers are
         checked against the cameras' sizes now), and the point cloud (positions [P, 3], colours in [0, 1] [P, 3]).
+        Poses must be finite and rigid, intrinsics finite with ``fx, fy > 0`` and points finite.
     """
     distorted = _distorted_cameras(reconstruction)
     if distorted:
@@ -152,37 +295,30 @@ def frames_from_reconstruction(
         )
     if times not in ("order", "zero"):
         raise ColmapError(f"times must be 'order' or 'zero', got {times!r}")
-    images = sorted((reconstruction.image(i) for i in reconstruction.reg_image_ids()), key=lambda im: im.name)
-    if not images:
-        raise ColmapError(f"{source}: the model has no registered images")
-    missing = [im.name for im in images if not (image_dir / im.name).is_file()]
-    if missing:
-        raise ColmapError(f"{image_dir}: {len(missing)} of {len(images)} images of {source} are missing: {missing[:3]}")
+    images = _check_images(reconstruction, image_dir, source)
+    place = {name: i for i, name in enumerate(sorted({*(names or ()), *(im.name for im in images)}, key=_natural_key))}
     camera_index = {cid: i for i, cid in enumerate(sorted({im.camera_id for im in images}))}
+    calibration = {cid: _calibration(reconstruction.camera(cid), source) for cid in camera_index}
     frames = []
-    for i, image in enumerate(images):
+    for image in images:
         camera = reconstruction.camera(image.camera_id)
         path = image_dir / image.name
         size = (int(camera.width), int(camera.height))
-        if image_size(path) != size:
-            found = image_size(path)
-            raise ColmapError(
-                f"{path}: image is {found[0]}x{found[1]}, but {source} gives its camera {size[0]}x{size[1]}"
-            )
         small = downscaled_size(size[0], size[1], downscale, path)
-        K = scale_intrinsics(camera.calibration_matrix(), small[0] / size[0], small[1] / size[1])
+        K = scale_intrinsics(calibration[image.camera_id], small[0] / size[0], small[1] / size[1])
         viewmat = np.eye(4)
         viewmat[:3] = image.cam_from_world().matrix()
-        time = i / (len(images) - 1) if times == "order" and len(images) > 1 else 0.0
+        try:
+            check_pose(viewmat, Path(source), f"cam_from_world of image {image.name}")
+        except DatasetError as err:
+            raise ColmapError(str(err)) from None
+        time = place[image.name] / (len(place) - 1) if times == "order" and len(place) > 1 else 0.0
         frames.append(
             make_frame(
                 viewmat, K, small, time, camera_id=camera_index[image.camera_id], image_path=path, downscale=downscale
             )
         )
-    points = [reconstruction.points3D[pid] for pid in sorted(reconstruction.points3D)]
-    xyz = np.array([p.xyz for p in points], dtype=np.float32).reshape(-1, 3)
-    rgb = np.array([p.color for p in points], dtype=np.float32).reshape(-1, 3) / 255.0
-    return frames, PointCloud(torch.from_numpy(xyz), torch.from_numpy(rgb))
+    return frames, _point_cloud(reconstruction, source)
 
 
 def read_colmap_model(
@@ -192,24 +328,62 @@ def read_colmap_model(
 
     Args:
         sparse_dir: folder with ``cameras``, ``images`` and ``points3D`` (``.bin`` or ``.txt``).
-        image_dir: folder holding the images.
+        image_dir: folder holding the images; for ``times="order"`` a frame's time is its place among them.
         times: how frames get their time, see :data:`TimeMode`.
 
     Returns:
         ``(frames, points)``, see :func:`frames_from_reconstruction`.
     """
     sparse_dir, image_dir = Path(sparse_dir), Path(image_dir)
-    return frames_from_reconstruction(_read_reconstruction(sparse_dir), image_dir, times=times, source=str(sparse_dir))
+    reconstruction = _read_reconstruction(sparse_dir)
+    return frames_from_reconstruction(
+        reconstruction, image_dir, times=times, source=str(sparse_dir), names=list_images(image_dir)
+    )
 
 
-def _model_mtime(folder: Path) -> float:
-    return max((p.stat().st_mtime for p in folder.iterdir() if p.stem in _MODEL_FILES), default=0.0)
+def _file_stamp(path: Path) -> list[int] | None:
+    try:
+        stat = path.stat()
+    except OSError:
+        return None
+    return [stat.st_size, stat.st_mtime_ns]
+
+
+def _undistortion_key(sparse_dir: Path, image_dir: Path, names: Sequence[str]) -> dict[str, object]:
+    """What an undistortion is made from: the folders, and the size and modification time of each input file."""
+    model = sorted(p for p in sparse_dir.iterdir() if p.stem in (*_MODEL_FILES, "rigs", "frames") and p.is_file())
+    return {
+        "sparse_dir": str(sparse_dir.resolve()),
+        "image_dir": str(image_dir.resolve()),
+        "model": {p.name: _file_stamp(p) for p in model},
+        "images": {name: _file_stamp(image_dir / name) for name in names},
+    }
+
+
+def _stamp_matches(stamp: Path, key: dict[str, object]) -> bool:
+    try:
+        return bool(json.loads(stamp.read_text(encoding="utf-8")) == key)
+    except (OSError, ValueError):
+        return False
+
+
+def _clear_undistortion(output_dir: Path, sparse_dir: Path, image_dir: Path) -> None:
+    """Remove an earlier undistortion from ``output_dir``, refusing when that would remove its inputs."""
+    (output_dir / _UNDISTORT_STAMP).unlink(missing_ok=True)
+    for out, source in ((output_dir / "sparse", sparse_dir), (output_dir / "images", image_dir)):
+        if source.resolve().is_relative_to(out.resolve()):
+            raise ColmapError(f"{output_dir}: undistorting into it would overwrite its input {source}")
+        shutil.rmtree(out, ignore_errors=True)
 
 
 def undistort_colmap_model(sparse_dir: Path, image_dir: Path, output_dir: Path) -> tuple[Path, Path]:
     """Undistort a COLMAP model and its images into pinhole ones with ``pycolmap.undistort_images``.
 
-    An existing result in ``output_dir`` newer than the input model is reused.
+    The images of the registered images are checked first: each must exist, have its camera's size and decode
+    (COLMAP aborts the process on a size mismatch and writes black images for files it cannot decode). The
+    output holds a stamp, ``kgs4d_undistort.json``, of the input folders and the sizes and modification times of
+    the model files and images; an output is reused only when its stamp matches the inputs and it holds every
+    image, else it is removed and made again.
 
     Args:
         sparse_dir: the distorted sparse model.
@@ -222,19 +396,30 @@ def undistort_colmap_model(sparse_dir: Path, image_dir: Path, output_dir: Path) 
     import pycolmap
 
     sparse_dir, image_dir, output_dir = Path(sparse_dir), Path(image_dir), Path(output_dir)
-    out_sparse, out_images = output_dir / "sparse", output_dir / "images"
-    _read_reconstruction(sparse_dir)  # clear errors before COLMAP's own
+    out_sparse, out_images, stamp = output_dir / "sparse", output_dir / "images", output_dir / _UNDISTORT_STAMP
+    reconstruction = _read_reconstruction(sparse_dir)  # clear errors before COLMAP's own
     if not image_dir.is_dir():
         raise ColmapError(f"{image_dir}: image folder does not exist")
-    if _has_model(out_sparse) and out_images.is_dir() and _model_mtime(out_sparse) >= _model_mtime(sparse_dir):
+    names = [im.name for im in _registered_images(reconstruction, str(sparse_dir))]
+    key = _undistortion_key(sparse_dir, image_dir, names)
+    if _stamp_matches(stamp, key) and _has_model(out_sparse) and all((out_images / n).is_file() for n in names):
         return out_sparse, out_images
+    _check_images(reconstruction, image_dir, str(sparse_dir), decode=True)
+    _clear_undistortion(output_dir, sparse_dir, image_dir)
     output_dir.mkdir(parents=True, exist_ok=True)
     try:
         pycolmap.undistort_images(output_dir, sparse_dir, image_dir)
-    except (ValueError, RuntimeError) as err:
-        raise ColmapError(f"{sparse_dir}: undistortion into {output_dir} failed ({err})") from err
+    except Exception as err:  # pycolmap's errors, whatever their type
+        raise ColmapError(f"{sparse_dir}: undistortion into {output_dir} failed ({type(err).__name__}: {err})") from err
     if not _has_model(out_sparse):
         raise ColmapError(f"{output_dir}: undistortion wrote no model")
+    missing = [n for n in names if not (out_images / n).is_file()]
+    if missing:
+        raise ColmapError(
+            f"{image_dir / missing[0]}: COLMAP's undistortion wrote no image for it into {out_images} "
+            f"({len(missing)} of {len(names)} images missing; see its log)"
+        )
+    stamp.write_text(json.dumps(key), encoding="utf-8")
     return out_sparse, out_images
 
 
@@ -260,12 +445,18 @@ def split_every(frames: Sequence[Frame], test_every: int | None) -> tuple[list[F
     return train, test
 
 
-def _default_bounds(frames: Sequence[Frame], points: PointCloud) -> np.ndarray:
-    """Axis-aligned box ``[2, 3]`` of the points, or of the camera centres when there are no points."""
-    if points.points.shape[0] > 0:
-        return box_of(points.points.double().numpy())
-    centres = [-(f.viewmat[:3, :3].T @ f.viewmat[:3, 3]).double().numpy() for f in frames]
-    return box_of(np.stack(centres), pad=0.1)
+def _warn_unregistered(
+    names: Sequence[str], reconstruction: pycolmap.Reconstruction, image_dir: Path, sparse: Path
+) -> None:
+    registered = {reconstruction.image(i).name for i in reconstruction.reg_image_ids()}
+    left_out = [name for name in names if name not in registered]
+    if left_out:
+        more = ", ..." if len(left_out) > 3 else ""
+        warnings.warn(
+            f"{image_dir}: {len(left_out)} of {len(names)} images are not registered in {sparse} and are left out "
+            f"({', '.join(left_out[:3])}{more})",
+            stacklevel=3,
+        )
 
 
 def load_colmap(
@@ -284,9 +475,11 @@ def load_colmap(
 ) -> Scene:
     """Load a COLMAP project as a :class:`~kgs4d.data.frame.Scene`.
 
-    The standard layout is ``root/images/`` with ``root/sparse/0/`` (or ``root/sparse/``). A model whose
-    cameras have distortion is undistorted into ``undistorted_dir`` (``root/undistorted`` by default; reused
-    when newer than the model) and the undistorted model and images are read.
+    The standard layout is ``root/images/`` with ``root/sparse/<k>/`` (the largest of them, see
+    :func:`find_sparse_model`) or ``root/sparse/``. A model whose cameras have distortion is undistorted into
+    ``undistorted_dir`` (``root/undistorted`` by default; reused while made from the same files, see
+    :func:`undistort_colmap_model`) and the undistorted model and images are read. Images of the image folder
+    that the model does not register are left out, with a warning.
 
     Args:
         root: project folder.
@@ -294,10 +487,12 @@ def load_colmap(
         background: ``"white"``, ``"black"`` or ``"random"`` (COLMAP images have no alpha: it only shows where
             the render is empty).
         cache: read every image once now instead of on access.
-        bounds: scene box ``(min, max)``; default the box of the model's points.
+        bounds: scene box ``(min, max)``; default the box of the model's points. A model without points (known
+            poses, not triangulated) needs it: the scene then has no point cloud.
         sparse_dir: the sparse model, found by :func:`find_sparse_model` when ``None``.
         image_dir: the images, ``root/images`` when ``None``.
-        test_every: every ``test_every``-th image (sorted by name) goes to the test split; ``None`` for none.
+        test_every: every ``test_every``-th registered image (in name order) goes to the test split; ``None``
+            for none.
         times: how frames get their time, see :data:`TimeMode`.
         undistort: undistort a model with distortion; when ``False`` such a model raises :class:`ColmapError`.
         undistorted_dir: where to write the undistorted model and images.
@@ -310,7 +505,14 @@ def load_colmap(
     images = Path(image_dir) if image_dir is not None else root / "images"
     if not images.is_dir():
         raise ColmapError(f"{images}: image folder does not exist (pass image_dir)")
+    names = list_images(images)
     reconstruction = _read_reconstruction(sparse)
+    if bounds is None and reconstruction.num_points3D() == 0:
+        raise ColmapError(
+            f"{sparse}: the model has no 3D points; triangulate it (colmap point_triangulator) or pass "
+            "bounds=(min, max)"
+        )
+    _warn_unregistered(names, reconstruction, images, sparse)
     if _distorted_cameras(reconstruction):
         if not undistort:
             raise ColmapError(
@@ -319,7 +521,7 @@ def load_colmap(
         sparse, images = undistort_colmap_model(sparse, images, Path(undistorted_dir or root / "undistorted"))
         reconstruction = _read_reconstruction(sparse)
     frames, points = frames_from_reconstruction(
-        reconstruction, images, times=times, downscale=downscale, source=str(sparse)
+        reconstruction, images, times=times, downscale=downscale, source=str(sparse), names=names
     )
     train, test = split_every(frames, test_every)
     check_train(train, sparse)
@@ -328,8 +530,8 @@ def load_colmap(
         train=finish_split(train, cache),
         val=[],
         test=finish_split(test, cache),
-        bounds=make_bounds(bounds, _default_bounds(frames, points)),
-        points=points,
+        bounds=make_bounds(bounds, bounds if bounds is not None else box_of(points.points.double().numpy())),
+        points=points if points.points.shape[0] else None,
         background=background_option(background),
     )
 
@@ -354,18 +556,22 @@ def run_sfm(
     model has distortion); earlier results there are replaced. The model with the most registered images is
     ``sparse/0``, the one :func:`load_colmap` finds in ``work_dir``. With known ``intrinsics`` the camera is a
     ``PINHOLE`` (or ``SIMPLE_PINHOLE``) held fixed by the mapper; without, COLMAP estimates a ``SIMPLE_RADIAL``
-    camera by default, and the model is undistorted to ``PINHOLE`` at the end.
+    camera by default, and the model is undistorted to ``PINHOLE`` at the end. The arguments and the images are
+    checked before anything in ``work_dir`` is replaced.
 
     Args:
-        image_dir: folder of images (files with a suffix of :data:`IMAGE_SUFFIXES`, not searched recursively).
+        image_dir: folder of at least 3 images (:func:`list_images`: files with a suffix of
+            :data:`IMAGE_SUFFIXES`, not hidden, not searched recursively).
         work_dir: output folder.
         camera_model: a COLMAP camera model name, ``None`` for ``PINHOLE`` with intrinsics, else
             ``SIMPLE_RADIAL``.
         intrinsics: known calibration matrix ``K`` [3, 3] in COLMAP's (= kgs4d's) pixel convention, to fix.
-        single_camera: every image shares one camera (a video); otherwise one camera per image.
+        single_camera: every image shares one camera (a video; the images must have one size); otherwise one
+            camera per image.
         matcher: ``"exhaustive"`` (every pair; up to a few hundred images) or ``"sequential"`` (neighbours in
-            name order; long videos).
-        min_registered: images the model must register: an int count, or a float fraction of the images.
+            COLMAP's plain string order of the names; long videos).
+        min_registered: images the model must register: an int count (at most the number of images), or a float
+            fraction of the images.
         max_image_size: images are downscaled to this largest side for feature extraction.
         undistort: undistort a model with distortion (the returned model is then ``PINHOLE``).
         seed: random seed of RANSAC and the mapper.

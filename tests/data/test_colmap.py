@@ -39,19 +39,22 @@ def _quat_to_matrix(w: float, x: float, y: float, z: float) -> np.ndarray:
     )
 
 
-def _write_text_model(folder: Path, camera2: str = f"2 PINHOLE {W} {H} 55.0 56.0 31.5 23.5") -> Path:
+def _write_text_model(
+    folder: Path, camera2: str = f"2 PINHOLE {W} {H} 55.0 56.0 31.5 23.5", images=IMAGES, points=POINTS
+) -> Path:
+    """A text model of ``images`` (a subset of IMAGES holding image 1, which the points' tracks name)."""
     folder.mkdir(parents=True, exist_ok=True)
     (folder / "cameras.txt").write_text(
         f"# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n1 PINHOLE {W} {H} 50 52 32 24\n{camera2}\n"
     )
     lines = ["# IMAGE_ID, QW, QX, QY, QZ, TX, TY, TZ, CAMERA_ID, NAME"]
-    for row in IMAGES:
+    for row in images:
         lines.append(" ".join(str(v) for v in row))
         lines.append("10.0 20.0 1 30.0 40.0 2" if row[0] == 1 else "")
     (folder / "images.txt").write_text("\n".join(lines) + "\n")
     (folder / "points3D.txt").write_text(
         "# POINT3D_ID, X, Y, Z, R, G, B, ERROR, TRACK[] as (IMAGE_ID, POINT2D_IDX)\n"
-        + "\n".join(f"{pid} {x} {y} {z} {r} {g} {b} 0.5 1 {pid - 1}" for pid, (x, y, z), (r, g, b) in POINTS)
+        + "\n".join(f"{pid} {x} {y} {z} {r} {g} {b} 0.5 1 {pid - 1}" for pid, (x, y, z), (r, g, b) in points)
         + "\n"
     )
     return folder
@@ -204,7 +207,7 @@ def test_distorted_model_is_undistorted(tmp_path: Path) -> None:
     assert pixels.shape[:2] == (undistorted.height, undistorted.width)
     # The distortion-free camera passes through unchanged.
     np.testing.assert_allclose(by_name["a.png"].K.numpy(), [[50, 0, 32], [0, 52, 24], [0, 0, 1]])
-    # Reused when newer than the model.
+    # Reused while made from the same files (tests/data/test_colmap_errors.py changes them).
     stamp = (tmp_path / "undistorted" / "sparse" / "cameras.bin").stat().st_mtime_ns
     undistort_colmap_model(tmp_path / "sparse", tmp_path / "images", tmp_path / "undistorted")
     assert (tmp_path / "undistorted" / "sparse" / "cameras.bin").stat().st_mtime_ns == stamp

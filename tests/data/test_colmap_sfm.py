@@ -193,7 +193,41 @@ def test_run_sfm_argument_errors(tmp_path: Path) -> None:
         run_sfm(tmp_path, tmp_path / "work", camera_model="SIMPLE_PINHOLE", intrinsics=np.diag([2.0, 3.0, 1.0]))
     with pytest.raises(ColmapError, match="min_registered"):
         run_sfm(tmp_path, tmp_path / "work", min_registered=1.5)
+    with pytest.raises(ColmapError, match=r"unknown camera model 'OPENCV_RADIAL'; known: SIMPLE_PINHOLE, PINHOLE"):
+        run_sfm(tmp_path, tmp_path / "work", camera_model="OPENCV_RADIAL")
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "b.png")
+    with pytest.raises(ColmapError, match=r"SfM needs at least 3 images, found 2"):
+        run_sfm(tmp_path, tmp_path / "work")
+    Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / "c.png")
+    with pytest.raises(ColmapError, match=r"min_registered=4 is more than the 3 images"):
+        run_sfm(tmp_path, tmp_path / "work", min_registered=4)
+    Image.fromarray(np.zeros((8, 10, 3), np.uint8)).save(tmp_path / "d.png")
+    with pytest.raises(
+        ColmapError, match=r"d.png: image is 10x8, but .*a.png is 8x8; .* resize them, or pass single_camera=False"
+    ):
+        run_sfm(tmp_path, tmp_path / "work")  # COLMAP would skip d.png with a log line
     assert not (tmp_path / "work").exists()  # argument errors come before any work
+
+
+def test_argument_errors_keep_the_previous_model(tmp_path: Path) -> None:
+    model = tmp_path / "work" / "sparse" / "0"
+    model.mkdir(parents=True)
+    (model / "cameras.bin").write_bytes(b"model")
+    for i in range(3):
+        Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / f"img_{i}.png")
+    with pytest.raises(ColmapError, match="unknown camera model 'OPENCV_RADIAL'"):
+        run_sfm(tmp_path, tmp_path / "work", camera_model="OPENCV_RADIAL")
+    assert (model / "cameras.bin").read_bytes() == b"model"
+
+
+def test_images_colmap_cannot_read_are_named(tmp_path: Path) -> None:
+    rng = np.random.default_rng(0)
+    for i in range(3):
+        Image.fromarray(rng.integers(0, 256, (32, 32, 3), dtype=np.uint8)).save(tmp_path / f"img_{i}.png")
+    (tmp_path / "._img_0.png").write_bytes(b"AppleDouble")  # hidden: not an image of the folder
+    (tmp_path / "junk.png").write_text("not an image")
+    with pytest.raises(ColmapError, match=r"COLMAP could not read 1 of 4 images \(junk.png; see its log\)"):
+        run_sfm(tmp_path, tmp_path / "work", single_camera=False)
 
 
 def test_the_best_of_several_models_is_sparse_0(tmp_path: Path, monkeypatch: pytest.MonkeyPatch) -> None:
@@ -219,6 +253,7 @@ def test_the_best_of_several_models_is_sparse_0(tmp_path: Path, monkeypatch: pyt
     for i in range(4):
         Image.fromarray(np.zeros((8, 8, 3), np.uint8)).save(tmp_path / f"img_{i}.png")
     monkeypatch.setattr(_sfm, "_extract_and_match", lambda *args: None)
+    monkeypatch.setattr(_sfm, "_check_extracted", lambda *args: None)
     monkeypatch.setattr(pycolmap, "incremental_mapping", mapping)
     sparse = run_sfm(tmp_path, tmp_path / "work", min_registered=3, undistort=False)
     assert sparse == tmp_path / "work" / "sparse" / "0"
