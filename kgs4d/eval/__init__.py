@@ -13,13 +13,14 @@ from kgs4d.eval.metrics import (
     ssim_kornia,
     to_bchw,
 )
-from kgs4d.eval.runner import METRIC_KEYS, evaluate, markdown_table, render_frames, write_report
+from kgs4d.eval.runner import METRIC_KEYS, eval_background, evaluate, markdown_table, render_frames, write_report
 
 __all__ = [
     "METRIC_KEYS",
     "MS_SSIM_WEIGHTS",
     "LpipsScorer",
     "LpipsUnavailableError",
+    "eval_background",
     "evaluate",
     "lpips_status",
     "markdown_table",

@@ -16,10 +16,18 @@ from kgs4d.data import Frame, Scene, background_color, frame_rgb
 from kgs4d.eval.lpips_metric import LpipsScorer, lpips_status
 from kgs4d.eval.metrics import ms_ssim, psnr, quantize_8bit, ssim_3dgs, ssim_kornia
 
-__all__ = ["METRIC_KEYS", "evaluate", "markdown_table", "render_frames", "write_report"]
+__all__ = ["METRIC_KEYS", "eval_background", "evaluate", "markdown_table", "render_frames", "write_report"]
 
 METRIC_KEYS = ("psnr", "ssim", "ssim_kornia", "ms_ssim", "lpips")
 """Per-view metrics: ``ssim`` is the 3D-GS variant (comparable with the paper), ``ssim_kornia`` Kornia's."""
+
+
+def eval_background(train_background: str) -> str:
+    """The background a run is scored and rendered on: its training one, but white for ``"random"``.
+
+    A random colour would give another score at every call; the D-NeRF protocol composites on white.
+    """
+    return "white" if train_background == "random" else train_background
 
 
 def _sync(device: torch.device) -> None:
@@ -67,7 +75,8 @@ def evaluate(
         scene: the scene.
         rasterize_fn: the rasterizer.
         split: ``"test"``, ``"val"`` or ``"train"``.
-        background: background of renders and ground truth.
+        background: background of renders and ground truth, ``"white"`` or ``"black"`` (for a run trained on
+            ``"random"``, :func:`eval_background` gives white).
         lpips_net: LPIPS backbone, or ``None`` not to score LPIPS.
         warmup: untimed renders before timing.
         out_dir: folder for the renders as PNGs (``None``: not written).
@@ -75,7 +84,12 @@ def evaluate(
     Returns:
         ``{"split", "n_views", "psnr", "ssim", "ssim_kornia", "ms_ssim", "lpips", "fps", "render_ms_median",
         "num_gaussians", "storage_mb", "per_view": [...], "lpips_note"}``.
+
+    Raises:
+        ValueError: an empty split, or the background ``"random"``.
     """
+    if background == "random":
+        raise ValueError("evaluate: background 'random' would score on another colour at every call; use 'white'")
     frames = list(getattr(scene, split))
     if not frames:
         raise ValueError(f"{scene.root}: the {split!r} split is empty")

@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import dataclasses
+from collections.abc import Mapping
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -14,11 +16,33 @@ from kgs4d.train.config import FIELD_PRECISIONS, TrainConfig, config_from_dict, 
 from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians
 from kgs4d.train.setup import FieldFactory, default_field_factory
 
-__all__ = ["gaussians_at", "load_model", "save_model"]
+__all__ = ["ModelFile", "gaussians_at", "load_model", "read_model", "save_model"]
+
+
+@dataclass(frozen=True)
+class ModelFile:
+    """What a model file holds, loaded (:func:`read_model`).
+
+    Attributes:
+        model: the model.
+        config: its training config.
+        bounds: the scene bounds its field was built with.
+        data: the fingerprint of its training data (:func:`kgs4d.train.state.data_fingerprint`: ``format``,
+            ``downscale``, frame counts, image sizes); empty for a file written before kgs4d recorded it.
+    """
+
+    model: DynamicGaussians
+    config: TrainConfig
+    bounds: tuple[torch.Tensor, torch.Tensor]
+    data: Mapping[str, Any]
 
 
 def save_model(
-    model: DynamicGaussians, config: TrainConfig, bounds: tuple[torch.Tensor, torch.Tensor], path: Path
+    model: DynamicGaussians,
+    config: TrainConfig,
+    bounds: tuple[torch.Tensor, torch.Tensor],
+    path: Path,
+    data: Mapping[str, Any] | None = None,
 ) -> Path:
     """Write a trained model to one file that :func:`load_model` restores exactly.
 
@@ -27,6 +51,8 @@ def save_model(
         config: its training config (the field is rebuilt from ``config.method`` and ``config.field_overrides``).
         bounds: the scene bounds the field was built with.
         path: the file (written atomically).
+        data: the fingerprint of the training data (``Trainer.data``); ``kgs4d eval`` and ``render`` read the
+            data with its ``format`` and ``downscale`` unless told otherwise.
 
     Returns:
         ``path``.
@@ -42,6 +68,7 @@ def save_model(
         "config": config_to_dict(config),
         "splats": {k: v.detach().cpu() for k, v in model.splats.items()},
         "field": None if model.field is None else {k: v.cpu() for k, v in model.field.state_dict().items()},
+        "data": dict(data or {}),
     }
     atomic_save(payload, Path(path))
     return Path(path)
@@ -69,20 +96,49 @@ def load_model(
         ``(model, config, bounds)``.
 
     Raises:
-        CheckpointError: a missing, corrupt or foreign file, or one of an unsupported format.
+        CheckpointError: a missing, corrupt or foreign file, one of an unsupported format, or one whose content
+            is damaged (bad config, Gaussians of mismatched shapes, weights that do not fit the field).
     """
+    loaded = read_model(path, field_factory, device)
+    return loaded.model, loaded.config, loaded.bounds
+
+
+def read_model(path: Path, field_factory: FieldFactory | None = None, device: torch.device | str = "cpu") -> ModelFile:
+    """:func:`load_model`, with the fingerprint of the training data as well (:class:`ModelFile`)."""
     payload = load_checked(Path(path), "model", strict_version=False)
     try:
         config = config_from_dict(payload["config"])
         bounds = (payload["bounds"][0], payload["bounds"][1])
-        field = (field_factory or default_field_factory)(payload["method"], bounds, payload["field_overrides"])
+        sh_degree = int(payload["sh_degree"])
         splats = {k: payload["splats"][k] for k in SPLAT_KEYS}
-        model = DynamicGaussians(splats, field, int(payload["sh_degree"]), FIELD_PRECISIONS[config.field_precision])
+        _check_splats(splats, sh_degree)
+        field = (field_factory or default_field_factory)(payload["method"], bounds, payload["field_overrides"])
+        model = DynamicGaussians(splats, field, sh_degree, FIELD_PRECISIONS[config.field_precision])
         if field is not None:
             _load_field(field, payload)
-    except (KeyError, TypeError, RuntimeError) as err:
-        raise CheckpointError(f"{path}: model file is incomplete or does not match its field ({err})") from err
-    return model.to(device), config, bounds
+        data = dict(payload.get("data") or {})
+    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+        raise CheckpointError(f"{path}: model file is damaged or does not match its field ({err})") from err
+    return ModelFile(model.to(device), config, bounds, data)
+
+
+def _check_splats(splats: Mapping[str, Any], sh_degree: int) -> None:
+    """Refuse Gaussians whose tensors disagree in N or have the wrong trailing shape (see :mod:`kgs4d.gaussians`)."""
+    if not 0 <= sh_degree <= 3:
+        raise ValueError(f"sh_degree must lie in [0, 3], got {sh_degree}")
+    for key, value in splats.items():
+        if not isinstance(value, torch.Tensor):
+            raise TypeError(f"splats[{key!r}] is a {type(value).__name__}, not a tensor")
+    shapes = {key: tuple(value.shape) for key, value in splats.items()}
+    rows = {key: shape[0] if shape else None for key, shape in shapes.items()}
+    if len(set(rows.values())) > 1:
+        raise ValueError("the Gaussians' tensors disagree in N: " + ", ".join(f"{k} {n}" for k, n in rows.items()))
+    k = (sh_degree + 1) ** 2 - 1
+    trailing = {"means": (3,), "quats": (4,), "scales": (3,), "opacities": (), "sh0": (1, 3), "shN": (k, 3)}
+    bad = [f"{key} {shapes[key]}" for key, t in trailing.items() if not shapes[key] or shapes[key][1:] != t]
+    if bad:
+        expected = ", ".join(f"{key} [{', '.join(['N', *map(str, t)])}]" for key, t in trailing.items())
+        raise ValueError(f"Gaussians of wrong shapes: {', '.join(bad)} (expected {expected})")
 
 
 def _load_field(field: Any, payload: dict[str, Any]) -> None:

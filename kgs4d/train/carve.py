@@ -48,6 +48,8 @@ def carve_points(
     Returns:
         Up to ``n`` points, or ``None`` when the frames have no alpha or fewer than 2 points survive.
     """
+    if n < 1:
+        raise ValueError(f"carve_points: n must be >= 1, got {n}")
     step = max(1, len(frames) // max_views)
     views = list(frames)[::step]
     pixels = [np.asarray(frame_pixels(f)) for f in views]

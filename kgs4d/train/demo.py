@@ -18,6 +18,7 @@ from kgs4d.eval.runner import evaluate, markdown_table, render_frames, write_rep
 from kgs4d.export.model_file import save_model
 from kgs4d.export.video import orbit_frames, write_gif
 from kgs4d.strategy import DefaultStrategy
+from kgs4d.train.config import with_overrides
 from kgs4d.train.model import RasterizeFn
 from kgs4d.train.presets import preset
 from kgs4d.train.setup import FieldFactory
@@ -54,6 +55,10 @@ class DemoConfig:
     gif_frames: int = 24
     seed: int = 0
 
+    def __post_init__(self) -> None:
+        if not self.methods:
+            raise ValueError("DemoConfig: methods must name at least one method")
+
 
 def train_method(
     scene: Scene,
@@ -71,7 +76,8 @@ def train_method(
         config: the demo's settings (steps, budget, seed).
         out: the run's folder (``None``: nothing written).
         kwargs: keyword arguments of :class:`Trainer` (``rasterize_fn``, ``field_factory``, ``stream``).
-        field_overrides: options of the field, merged over the ``builtin`` preset's (``SMALL_GRID``).
+        field_overrides: options of the field, merged over the ``builtin`` preset's (``SMALL_GRID``) by
+            :func:`kgs4d.train.with_overrides`.
 
     Returns:
         The trainer and the ``(training seconds, test PSNR)`` points.
@@ -85,8 +91,7 @@ def train_method(
         preset("builtin"), method=method, iterations=n, coarse_iterations=n // 4, seed=config.seed,
         init_points=config.init_points, strategy=strategy, log_every=max(n // 20, 1),
     )  # fmt: skip
-    if field_overrides:
-        cfg = dataclasses.replace(cfg, field_overrides={**cfg.field_overrides, **field_overrides})
+    cfg = with_overrides(cfg, field_overrides)
     trainer = Trainer(scene, cfg, out, **(kwargs or {}))
     curve = []
     stops = [round(config.iterations * (i + 1) / config.chart_points) for i in range(config.chart_points)]
@@ -136,7 +141,7 @@ def run_demo(
         result = evaluate(trainer.model, scene, trainer.rasterize_fn, out_dir=out / method / "renders")
         row = {"method": method, **trainer.summary(), **{k: v for k, v in result.items() if k != "per_view"}}
         write_report({**row, "per_view": result["per_view"]}, out / method)
-        save_model(trainer.model, trainer.config, scene.bounds, out / method / "model.kgs4d")
+        save_model(trainer.model, trainer.config, scene.bounds, out / method / "model.kgs4d", trainer.data)
         _orbit_gif(trainer, scene, config.gif_frames, out / method / "orbit.gif")
         rows.append(row)
         curves[method] = curve
@@ -165,5 +170,17 @@ def _say(stream: TextIO | None, text: str) -> None:
 
 
 def demo_methods(text: str) -> Sequence[str]:
-    """Parse a comma-separated list of method names."""
-    return tuple(m.strip() for m in text.split(",") if m.strip())
+    """Parse a comma-separated list of method names, each a field of :data:`kgs4d.features.FIELDS`.
+
+    Raises:
+        ValueError: no name, or one the registry does not have (before the demo spends time on the others).
+    """
+    from kgs4d.features import FIELDS
+
+    methods = tuple(m.strip() for m in text.split(",") if m.strip())
+    if not methods:
+        raise ValueError(f"--methods {text!r} names no method; known methods: {sorted(FIELDS)}")
+    unknown = [m for m in methods if m not in FIELDS]
+    if unknown:
+        raise ValueError(f"--methods: unknown method(s) {unknown}; known methods: {sorted(FIELDS)}")
+    return methods

@@ -41,7 +41,14 @@ class ViewSampler:
         return {"rng": self.generator.get_state(), "order": self._order.clone(), "pos": self._pos}
 
     def load_state_dict(self, state: dict[str, Any]) -> None:
-        """Restore :meth:`state_dict`'s output."""
+        """Restore :meth:`state_dict`'s output.
+
+        Raises:
+            ValueError: the state's permutation is of another number of views (another scene).
+        """
+        n = int(state["order"].numel())
+        if n != self.n_views:
+            raise ValueError(f"the sampler state is for {n} training views, this scene has {self.n_views}")
         self.generator.set_state(state["rng"])
         self._order = state["order"].clone()
         self._pos = int(state["pos"])

@@ -5,6 +5,7 @@ from __future__ import annotations
 import dataclasses
 import time
 import warnings
+from collections.abc import Mapping
 from pathlib import Path
 from typing import Any, TextIO
 
@@ -13,7 +14,7 @@ import torch
 
 from kgs4d.data import Frame, Scene, background_color, frame_pixels
 from kgs4d.eval.metrics import psnr
-from kgs4d.train.config import FIELD_PRECISIONS, TrainConfig
+from kgs4d.train.config import FIELD_PRECISIONS, TrainConfig, check_device
 from kgs4d.train.interrupt import deferred_interrupt
 from kgs4d.train.losses import photometric_loss
 from kgs4d.train.model import DynamicGaussians, RasterizeFn, default_rasterize_fn
@@ -60,6 +61,8 @@ class Trainer:
         field_factory: builds the field of ``config.method`` (default: :func:`kgs4d.features.make_field`).
         init_fn: initial raw Gaussians from points (default: :func:`kgs4d.data.init_gaussians`).
         stream: where the progress bar goes (``None``: no bar).
+        data_options: ``format`` and ``downscale`` the scene was loaded with, recorded in checkpoints with the
+            scene's frame counts and image sizes (:func:`kgs4d.train.state.data_fingerprint`) and checked on resume.
     """
 
     def __init__(
@@ -72,13 +75,21 @@ class Trainer:
         field_factory: FieldFactory | None = None,
         init_fn: InitFn | None = None,
         stream: TextIO | None = None,
+        data_options: Mapping[str, Any] | None = None,
     ) -> None:
+        from kgs4d.train.state import data_fingerprint
+
         if len(scene.train) == 0:
             raise ValueError(f"{scene.root}: the scene has no training frames")
+        if config.init_points < 1:
+            raise ValueError(f"init_points must be >= 1, got {config.init_points}")
+        check_device(config.device)
         sizes = {(f.width, f.height) for f in scene.train}
         if config.batch_size > 1 and len(sizes) > 1:
             raise ValueError(f"{scene.root}: batch_size > 1 needs training frames of one size, got {sorted(sizes)}")
         self.scene, self.config = scene, config
+        self.data = data_fingerprint(scene, data_options)
+        """The scene's fingerprint, recorded in checkpoints."""
         self.device = torch.device(config.device)
         self.out_dir = None if out_dir is None else Path(out_dir)
         self.rasterize_fn = rasterize_fn or default_rasterize_fn()
@@ -305,25 +316,34 @@ class Trainer:
         scene: Scene,
         out_dir: Path | None = None,
         iterations: int | None = None,
+        *,
+        changes: Mapping[str, Any] | None = None,
         **kwargs: Any,
     ) -> Trainer:
         """Continue a run from its checkpoint, exactly as if it had never stopped.
 
         Args:
             path: the checkpoint.
-            scene: the same scene.
+            scene: the same scene: its fingerprint (``data_options``, frame counts, image sizes) must match the
+                checkpoint's, where the checkpoint has one.
             out_dir: folder of the log and checkpoints (default: the checkpoint's folder).
             iterations: a new total number of steps (default: the checkpoint's).
-            **kwargs: ``rasterize_fn``, ``field_factory``, ``init_fn``, ``stream`` of :class:`Trainer`.
+            changes: new values of other fields of :data:`kgs4d.train.state.RESUME_CHANGES` (``device``,
+                ``log_every``, ``checkpoint_every``); on another device the run goes on, but not bit for bit.
+            **kwargs: ``rasterize_fn``, ``field_factory``, ``init_fn``, ``stream``, ``data_options`` of
+                :class:`Trainer`.
 
         Returns:
             A trainer at the checkpoint's step.
-        """
-        from kgs4d.train.state import load_checkpoint_payload, restore_state
 
-        payload, config = load_checkpoint_payload(path)
-        if iterations is not None:
-            config = dataclasses.replace(config, iterations=iterations)
+        Raises:
+            CheckpointError: a bad checkpoint, or one trained on other data.
+        """
+        from kgs4d.train.state import check_data, data_fingerprint, load_checkpoint_payload, restore_state
+
+        changes = {**(changes or {}), **({} if iterations is None else {"iterations": iterations})}
+        payload, config = load_checkpoint_payload(path, changes)
+        check_data(payload.get("data"), data_fingerprint(scene, kwargs.get("data_options")), Path(path))
         trainer = cls(scene, config, out_dir or Path(path).parent, **kwargs)
         restore_state(trainer, payload)
         trainer.checkpoint_step = trainer.step

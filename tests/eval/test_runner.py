@@ -39,3 +39,16 @@ def test_markdown_table_handles_missing_values():
     table = markdown_table([{"method": "a", "psnr": 30.123}, {"method": "b"}])
     lines = table.strip().splitlines()
     assert len(lines) == 4 and "30.12" in lines[2] and "n/a" in lines[3]
+
+
+def test_evaluate_refuses_a_random_background(tiny_scene, tiny_config, injected):
+    import dataclasses
+
+    import pytest
+
+    from kgs4d.eval import eval_background
+
+    trainer = Trainer(tiny_scene, dataclasses.replace(tiny_config, iterations=1, coarse_iterations=0), **injected)
+    with pytest.raises(ValueError, match="background 'random'"):
+        evaluate(trainer.model, tiny_scene, fake_rasterization, background="random")
+    assert [eval_background(b) for b in ("random", "white", "black")] == ["white", "white", "black"]

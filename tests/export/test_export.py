@@ -143,3 +143,29 @@ def test_model_file_records_every_field_option(tmp_path, monkeypatch):
     t = torch.full((n, 1), 0.4)
     args = (splats["means"], splats["quats"], splats["scales"], t)
     torch.testing.assert_close(loaded.field.deform(*args).means, model.field.deform(*args).means)
+
+
+def test_damaged_model_files_are_errors_that_name_the_file(tmp_path, tiny_scene, tiny_config, injected):
+    from kgs4d.export import read_model
+    from kgs4d.train import atomic_save
+
+    trainer = Trainer(tiny_scene, dataclasses.replace(tiny_config, iterations=1, coarse_iterations=0), **injected)
+    good = save_model(trainer.model, trainer.config, tiny_scene.bounds, tmp_path / "good.kgs4d", trainer.data)
+    payload = torch.load(good, weights_only=True)
+    n = payload["splats"]["means"].shape[0]
+    for name, change, says in (
+        ("degree", {"sh_degree": "three"}, "invalid literal for int"),
+        ("config", {"config": {**payload["config"], "nosuch": 1}}, r"unknown option\(s\) \['nosuch'\]"),
+        ("method", {"method": "foo"}, "unknown method 'foo'"),
+        ("rows", {"splats": {**payload["splats"], "means": torch.zeros(10, 3)}},
+         rf"tensors disagree in N: means 10, quats {n}"),
+        ("means2d", {"splats": {**payload["splats"], "means": torch.zeros(n, 2)}}, rf"wrong shapes: means \({n}, 2\) "),
+        ("shN", {"splats": {**payload["splats"], "shN": torch.zeros(n, 8, 3)}}, r"shN \(\d+, 8, 3\).*shN \[N, 3, 3\]"),
+    ):  # fmt: skip
+        atomic_save({**payload, **change}, tmp_path / f"{name}.kgs4d")
+        with pytest.raises(CheckpointError, match=rf"{name}.kgs4d: model file is damaged.*{says}"):
+            load_model(tmp_path / f"{name}.kgs4d", field_factory=fake_field_factory)
+    assert read_model(good, field_factory=fake_field_factory).data == trainer.data
+    del payload["data"]  # a file written before the data were recorded
+    atomic_save(payload, tmp_path / "old.kgs4d")
+    assert read_model(tmp_path / "old.kgs4d", field_factory=fake_field_factory).data == {}

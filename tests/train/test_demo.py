@@ -20,3 +20,17 @@ def test_demo_writes_renders_metrics_chart_and_models(tmp_path):
     assert "hybrid" in table and "static" in table
     rows = json.loads((tmp_path / "metrics.json").read_text())
     assert all(0.0 < row["psnr"] < 100.0 for row in rows)
+
+
+def test_demo_methods_are_checked_before_anything_runs():
+    import pytest
+
+    from kgs4d.train.demo import demo_methods
+
+    assert demo_methods(" hybrid, static ") == ("hybrid", "static")
+    with pytest.raises(ValueError, match=r"unknown method\(s\) \['foo'\]"):
+        demo_methods("static,foo")
+    with pytest.raises(ValueError, match="names no method"):
+        demo_methods(",")
+    with pytest.raises(ValueError, match="methods must name at least one method"):
+        DemoConfig(methods=())

@@ -260,3 +260,55 @@ def test_sh_degree_is_one_the_renderer_has():
 def test_unknown_method_is_a_clear_error(tiny_scene, tiny_config, injected):
     with pytest.raises(ValueError, match="unknown method 'nope'"):
         Trainer(tiny_scene, dataclasses.replace(tiny_config, method="nope"), **injected)
+
+
+def test_resume_checks_the_data_and_reads_checkpoints_without_a_fingerprint(
+    tmp_path, tiny_scene, tiny_config, injected
+):
+    from tests.train.fakes import make_scene
+
+    cfg = dataclasses.replace(tiny_config, iterations=4, coarse_iterations=1)
+    trainer = Trainer(tiny_scene, cfg, tmp_path, data_options={"format": "dnerf", "downscale": 2}, **injected)
+    trainer.train(until=2)
+    ckpt = trainer.save_checkpoint()
+    payload = torch.load(ckpt, weights_only=True)
+    assert payload["data"] == {"format": "dnerf", "downscale": 2, "n_train": 6, "n_val": 0, "n_test": 2,
+                               "sizes": [[16, 16]]}  # fmt: skip
+    fewer = make_scene(tmp_path / "fewer", size=16, n_train=5, n_test=2)
+    with pytest.raises(CheckpointError, match="checkpoint.pt: the checkpoint was trained on other data: n_train 6"):
+        Trainer.resume(ckpt, fewer, **injected)
+    with pytest.raises(CheckpointError, match="downscale 2 in the checkpoint, 1 now"):
+        Trainer.resume(ckpt, tiny_scene, data_options={"downscale": 1}, **injected)
+    smaller = make_scene(tmp_path / "small", size=12, n_train=6, n_test=2)
+    with pytest.raises(CheckpointError, match=r"sizes \[\[16, 16\]\] in the checkpoint, \[\[12, 12\]\] now"):
+        Trainer.resume(ckpt, smaller, **injected)
+    del payload["data"]  # a checkpoint written before the fingerprint: resumes, and the sampler still checks
+    atomic_save(payload, tmp_path / "old.pt")
+    assert Trainer.resume(tmp_path / "old.pt", tiny_scene, **injected).step == 2
+    with pytest.raises(ValueError, match="sampler state is for 6 training views, this scene has 5"):
+        Trainer.resume(tmp_path / "old.pt", fewer, **injected)
+
+
+def test_resume_may_change_only_the_length_device_and_logging(tmp_path, tiny_scene, tiny_config, injected):
+    cfg = dataclasses.replace(tiny_config, iterations=4, coarse_iterations=1)
+    trainer = Trainer(tiny_scene, cfg, tmp_path, **injected)
+    trainer.train(until=2)
+    ckpt = trainer.save_checkpoint()
+    changes = {"device": "cpu", "log_every": 1, "checkpoint_every": 3}
+    resumed = Trainer.resume(ckpt, tiny_scene, iterations=6, changes=changes, **injected)
+    assert (resumed.config.iterations, resumed.config.log_every, resumed.config.checkpoint_every) == (6, 1, 3)
+    payload = torch.load(ckpt, weights_only=True)  # trained on a GPU this machine lacks: resumes on the CPU
+    atomic_save({**payload, "config": {**payload["config"], "device": "cuda:7"}}, tmp_path / "gpu.pt")
+    assert Trainer.resume(tmp_path / "gpu.pt", tiny_scene, changes={"device": "cpu"}, **injected).step == 2
+    with pytest.raises(ValueError, match=r"a resumed run cannot change \['batch_size'\]"):
+        Trainer.resume(ckpt, tiny_scene, changes={"batch_size": 2}, **injected)
+
+
+def test_init_points_below_one_is_a_clear_error(tiny_scene, tiny_config, injected):
+    from kgs4d.train.carve import carve_points
+
+    for n in (0, -3):
+        with pytest.raises(ValueError, match=f"init_points must be >= 1, got {n}"):
+            Trainer(tiny_scene, dataclasses.replace(tiny_config, init_points=n), **injected)
+        with pytest.raises(ValueError, match=f"carve_points: n must be >= 1, got {n}"):
+            carve_points(tiny_scene.train, tiny_scene.bounds, n, torch.Generator())
