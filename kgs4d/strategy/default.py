@@ -158,6 +158,12 @@ class DefaultStrategy:
             seen = state.get("max_scale")
             state["max_scale"] = largest if seen is None else torch.maximum(seen, largest)
         means2d = info[self.key_for_gradient]
+        KORNIA_CHECK(
+            means2d.dim() >= 2 and means2d.shape[-2] == n and info.get("gaussian_ids") is None,
+            f"DefaultStrategy needs meta[{self.key_for_gradient!r}] of shape [..., N={n}, 2], one row per Gaussian "
+            f"and view, got {tuple(means2d.shape)}: gsplat's packed layout is not supported; render with "
+            "packed=False (functools.partial(gsplat.rasterization, packed=False))",
+        )
         if means2d.grad is None:
             return
         grads = means2d.grad.detach().clone().reshape(-1, n, 2)
@@ -224,10 +230,13 @@ class DefaultStrategy:
         step: int,
         kw: dict[str, Any],
     ) -> int:
-        is_prune = torch.sigmoid(params["opacities"].data.flatten()) < self.prune_opa
+        transparent = torch.sigmoid(params["opacities"].data.flatten()) < self.prune_opa
+        is_prune = transparent
         if self.reset_every > 0 and step > self.reset_every:
             big = torch.exp(params["scales"].data).max(dim=-1).values > self.prune_scale3d * state["scene_scale"]
-            is_prune = is_prune | big
+            is_prune = transparent | big
+            if bool(is_prune.all()):  # the model is never emptied: the size rule gives way, not the opacity rule
+                is_prune = transparent
         n_prune = int(is_prune.sum().item())
         if 0 < n_prune < is_prune.shape[0]:
             remove(params, optimizers, state, is_prune, **kw)

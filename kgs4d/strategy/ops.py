@@ -75,6 +75,7 @@ def remap_gaussians(
     """
     n_old = next(iter(params.values())).shape[0]
     overrides = overrides or {}
+    _remap_modules(modules, list(module_optimizers), src, fresh, n_old)  # first: a failing remap changes nothing else
     for name in list(params.keys()):
         old = params[name]
         value = overrides[name] if name in overrides else old.data[src]
@@ -85,7 +86,16 @@ def remap_gaussians(
     for key, value in list(state.items()):
         if isinstance(value, torch.Tensor) and value.dim() > 0 and value.shape[0] == n_old:
             state[key] = _remap_rows(value, src, fresh)
-    module_opts = list(module_optimizers)
+
+
+def _remap_modules(
+    modules: Iterable[nn.Module],
+    module_optimizers: list[torch.optim.Optimizer],
+    src: torch.Tensor,
+    fresh: torch.Tensor,
+    n_old: int,
+) -> None:
+    """``remap(src)`` on each module that has it; its replaced [N, ...] parameters follow in the optimisers."""
     for module in modules:
         remap: Callable[[torch.Tensor], Any] | None = getattr(module, "remap", None)
         if remap is None:
@@ -94,9 +104,15 @@ def remap_gaussians(
         remap(src)
         for pname, new_p in module.named_parameters():
             old_p = before.get(pname)
-            if old_p is not None and old_p is not new_p and old_p.shape[:1] == (n_old,):
-                for opt in module_opts:
-                    _swap_in_optimizer(opt, old_p, new_p, src, fresh)
+            if old_p is None or old_p is new_p:
+                continue
+            KORNIA_CHECK(
+                old_p.shape[:1] == (n_old,) and new_p.shape[:1] == src.shape,
+                f"{type(module).__name__}.remap replaced {pname!r} ({tuple(old_p.shape)} -> {tuple(new_p.shape)}); "
+                f"only parameters with one row per Gaussian ([{n_old}, ...] -> [{src.shape[0]}, ...]) can follow",
+            )
+            for opt in module_optimizers:
+                _swap_in_optimizer(opt, old_p, new_p, src, fresh)
 
 
 def duplicate(

@@ -20,7 +20,7 @@ from kgs4d.train.losses import photometric_loss
 from kgs4d.train.model import DynamicGaussians, RasterizeFn, default_rasterize_fn
 from kgs4d.train.optim import make_field_optimizer, make_splat_optimizers, set_learning_rates
 from kgs4d.train.progress import JsonlLog, ProgressBar
-from kgs4d.train.resources import machine_info, peak_memory, slow_bfloat16_reason
+from kgs4d.train.resources import machine_info, peak_memory, reset_peak_memory, slow_bfloat16_reason
 from kgs4d.train.sampler import ViewSampler
 from kgs4d.train.setup import (
     FieldFactory,
@@ -43,10 +43,21 @@ def frame_batch(frames: list[Frame], device: torch.device) -> tuple[torch.Tensor
 
 
 def _with_embedding_count(config: TrainConfig, n: int) -> TrainConfig:
-    """Fields with a per-Gaussian embedding (``f_init="embedding"``) are sized to the initial Gaussians."""
+    """Fields with a per-Gaussian embedding (``f_init="embedding"``) are sized to the initial Gaussians.
+
+    Raises:
+        ValueError: a ``num_gaussians`` option other than ``n`` (Gaussians would share rows, then fail at the
+            first densification).
+    """
     overrides = dict(config.field_overrides)
-    if overrides.get("f_init") != "embedding" or "num_gaussians" in overrides:
+    if overrides.get("f_init") != "embedding":
         return config
+    given = overrides.get("num_gaussians", n)
+    if given != n:
+        raise ValueError(
+            f"field option num_gaussians={given}, but the run starts with {n} Gaussians; leave it out "
+            "(f_init='embedding' is sized to the initial Gaussians)"
+        )
     return dataclasses.replace(config, field_overrides={**overrides, "num_gaussians": n})
 
 
@@ -91,6 +102,7 @@ class Trainer:
         self.data = data_fingerprint(scene, data_options)
         """The scene's fingerprint, recorded in checkpoints."""
         self.device = torch.device(config.device)
+        reset_peak_memory(self.device)  # this run's peak, not an earlier run's in the same process
         self.out_dir = None if out_dir is None else Path(out_dir)
         self.rasterize_fn = rasterize_fn or default_rasterize_fn()
         self.field_factory = field_factory or default_field_factory
@@ -185,7 +197,7 @@ class Trainer:
             module_optimizers=[o for o in (self.field_optimizer,) if o is not None],
         )  # fmt: skip
         self.step += 1
-        record.update(loss=float(loss.detach()), psnr=float(psnr(rgb.detach(), target).mean()), **edits)
+        record.update(loss=float(loss.detach()), psnr=float(psnr(rgb.detach().clamp(0.0, 1.0), target).mean()), **edits)
         return record
 
     def _backward(self, loss: torch.Tensor, fine: bool) -> str | None:

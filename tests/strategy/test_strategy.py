@@ -158,6 +158,16 @@ def test_strategy_prunes_low_opacity_and_skips_invisible():
     assert torch.all(torch.sigmoid(params["opacities"].data) > 0.5)
 
 
+def test_when_every_gaussian_is_too_big_the_transparent_ones_are_still_pruned():
+    params, opts = _splats(n=6)
+    params["opacities"].data[:] = torch.tensor([5.0, -9.0, -9.0, 5.0, 5.0, 5.0])
+    params["scales"].data[:] = 3.0  # all larger than prune_scale3d * scene_scale
+    strat = DefaultStrategy(refine_start_iter=0, refine_every=1, reset_every=2, grow_grad2d=1e9)
+    state = strat.initialize_state()
+    out = strat.step_post_backward(params, opts, state, 3, _info(params, torch.ones(6)))
+    assert out["pruned"] == 2 and params["means"].shape[0] == 4  # was 0: the union of the rules covered all six
+
+
 def test_gradient_normalisation_matches_gsplat():
     params, opts = _splats(n=2)
     strat = DefaultStrategy()
@@ -169,6 +179,21 @@ def test_gradient_normalisation_matches_gsplat():
     expected = torch.tensor([1.0 * 5 * 3, 2.0 * 10 * 3]).norm()
     torch.testing.assert_close(state["grad2d"], torch.full((2,), expected.item()) * 3)
     assert state["count"].tolist() == [3.0, 3.0]
+
+
+def test_packed_or_misshaped_meta_is_refused():
+    """gsplat's packed meta ([nnz, 2]) would be reshaped onto the wrong Gaussians whenever nnz is a multiple of N."""
+    from kornia.core.exceptions import BaseError
+
+    params, _ = _splats(n=2)
+    strat = DefaultStrategy()
+    state = strat.initialize_state()
+    packed = {"means2d": torch.zeros(4, 2, requires_grad=True), "radii": torch.ones(4, 2, dtype=torch.int32),
+              "gaussian_ids": torch.tensor([0, 0, 1, 1]), "width": 10, "height": 20}  # fmt: skip
+    with pytest.raises(BaseError, match="packed=False"):
+        strat._update_state(params, state, packed)
+    with pytest.raises(BaseError, match="of shape \\[..., N=2, 2\\]"):
+        strat._update_state(params, state, {**packed, "means2d": torch.zeros(2, 4, 2), "gaussian_ids": None})
 
 
 def test_check_sanity_errors():
@@ -188,6 +213,35 @@ class _Embedded(nn.Module):
 
     def remap(self, indices):
         self.embedding = nn.Parameter(self.embedding.data[indices])
+
+
+class _ColumnEmbedded(nn.Module):
+    """Per-Gaussian state stored [D, N]: its optimiser cannot follow a remap."""
+
+    def __init__(self, n):
+        super().__init__()
+        self.embedding = nn.Parameter(torch.zeros(2, n))
+
+    def remap(self, indices):
+        self.embedding = nn.Parameter(self.embedding.data[:, indices])
+
+
+class _FailingRemap(nn.Module):
+    def remap(self, indices):
+        raise IndexError("no such row")
+
+
+@pytest.mark.parametrize(("module", "error"), [(_ColumnEmbedded(8), Exception), (_FailingRemap(), IndexError)])
+def test_a_module_remap_that_cannot_follow_fails_before_the_splats_change(module, error):
+    """Was: a [D, N] parameter silently left its optimiser; a failing remap left splats and module out of step."""
+    params, opts = _splats()
+    mopt = torch.optim.Adam(module.parameters(), lr=1e-2) if list(module.parameters()) else None
+    mask = torch.zeros(8, dtype=torch.bool)
+    mask[:3] = True
+    kw = {"modules": [module], "module_optimizers": [mopt] if mopt else []}
+    with pytest.raises(error, match="one row per Gaussian" if error is Exception else "no such row"):
+        duplicate(params, opts, DefaultStrategy().initialize_state(), mask, **kw)
+    assert params["means"].shape[0] == 8
 
 
 def test_per_gaussian_module_state_follows_the_same_rule():

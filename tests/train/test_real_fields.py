@@ -60,3 +60,14 @@ def test_bfloat16_field_trains_and_loads_back_with_its_precision(tmp_path, tiny_
     assert all(torch.equal(a[k], b[k]) for k in a)
     with pytest.raises(ValueError, match="field_precision"):
         dataclasses.replace(cfg, field_precision="float16")
+
+
+def test_an_embedding_count_other_than_the_initial_gaussians_is_refused(tiny_scene, tiny_config):
+    """With half as many rows as Gaussians, rows were shared and the first densification failed (IndexError)."""
+    cfg = dataclasses.replace(tiny_config, method="hybrid", field_overrides=SMALL_HYBRID)
+    n = Trainer(tiny_scene, cfg, rasterize_fn=fake_rasterization).model.num_gaussians
+    half = dataclasses.replace(cfg, field_overrides={**SMALL_HYBRID, "num_gaussians": n // 2})
+    with pytest.raises(ValueError, match=f"num_gaussians={n // 2}, but the run starts with {n} Gaussians"):
+        Trainer(tiny_scene, half, rasterize_fn=fake_rasterization)
+    same = dataclasses.replace(cfg, field_overrides={**SMALL_HYBRID, "num_gaussians": n})
+    assert Trainer(tiny_scene, same, rasterize_fn=fake_rasterization).model.field.f_init.weight.shape[0] == n
