@@ -4,12 +4,14 @@ Conventions (see ``docs/data.md``): ``file_path`` is relative to the scene folde
 is added; no zero padding is assumed); ``transform_matrix`` is camera-to-world in OpenGL axes and is turned into an
 OpenCV viewmat by :func:`kgs4d.camera.opengl_c2w_to_viewmat`; ``camera_angle_x`` is the horizontal field of view,
 ``focal = W / (2 tan(fov / 2))`` for both axes, principal point at the image centre ``(W / 2, H / 2)``. Only the
-``transforms_<split>.json`` files at the scene root are read (stray ``transforms.json`` files are ignored).
+``transforms_<split>.json`` files at the scene root are read (stray ``transforms.json`` files are ignored). A
+``points3d.ply`` holding the random grey points that 3D-GS and D3DGS write into a Blender folder is ignored.
 """
 
 from __future__ import annotations
 
 import math
+import warnings
 from pathlib import Path
 
 import numpy as np
@@ -27,7 +29,7 @@ from kgs4d.data._common import (
     probe_sizes,
     scale_intrinsics,
 )
-from kgs4d.data.frame import Frame, Scene
+from kgs4d.data.frame import Frame, PointCloud, Scene
 from kgs4d.data.images import downscaled_size
 from kgs4d.data.ply import read_ply
 from kgs4d.data.validate import (
@@ -58,6 +60,24 @@ def _image_path(root: Path, file_path: object, json_path: Path, where: str) -> P
         raise DatasetError(f"{json_path}: {where}.file_path must be a non-empty string, got {file_path!r}")
     path = root / file_path
     return path if path.suffix.lower() in _EXTENSIONS else path.with_name(path.name + ".png")
+
+
+def _read_points(path: Path) -> PointCloud | None:
+    """``points3d.ply``, or ``None`` (with a warning) when it is the random start 3D-GS and D3DGS write there.
+
+    Their ``readNerfSyntheticInfo`` stores 100k points uniform in [-1.3, 1.3]^3 coloured ``SH2RGB(U(0, 1/255))``,
+    about 0.5 grey (127/255 in the file), which is no geometry. A file without colours (read as exactly 0.5) is kept.
+    """
+    cloud = read_ply(path)
+    grey = (cloud.colors - 0.5).abs().max().item() <= 1.0 / 255.0 and bool((cloud.colors != 0.5).any())
+    if grey and cloud.points.abs().max().item() <= 1.3 + 1e-6:
+        warnings.warn(
+            f"{path}: ignored, it holds the random grey points 3D-GS / D3DGS write there (all in [-1.3, 1.3]^3, "
+            "colour 0.5), not geometry; the scene starts from kgs4d's own random points",
+            stacklevel=3,
+        )
+        return None
+    return cloud
 
 
 def _read_split(root: Path, split: str, downscale: int) -> list[Frame]:
@@ -112,7 +132,8 @@ def load_dnerf(
             ``"black"`` or ``"random"`` (a colour per step).
         cache: read every image once now (uint8, 200 frames of 800x800 RGBA take 512 MB) instead of on access.
         bounds: scene box ``(min, max)``; default [-1.5, 1.5]^3.
-        load_points: read ``points3d.ply`` at the root as the initial point cloud when it exists.
+        load_points: read ``points3d.ply`` at the root as the initial point cloud when it exists (unless it is
+            the random start of 3D-GS / D3DGS, ignored with a warning).
 
     Returns:
         The scene.
@@ -132,6 +153,6 @@ def load_dnerf(
         val=finish_split(splits["val"], cache),
         test=finish_split(splits["test"], cache),
         bounds=make_bounds(bounds, DNERF_BOUNDS),
-        points=read_ply(ply) if load_points and ply.is_file() else None,
+        points=_read_points(ply) if load_points and ply.is_file() else None,
         background=background_option(background),
     )

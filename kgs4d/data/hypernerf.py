@@ -5,8 +5,10 @@ world-to-camera rotation (its rows are the camera axes in world coordinates) in 
 camera centre, so ``x_cam = R (x - position)``; pixel centres lie at ``i + 0.5`` like kgs4d's, so the principal
 point passes unchanged; ``K = [[f, skew, cx], [0, f * pixel_aspect_ratio, cy], [0, 0, 1]]``. Positions and
 ``points.npy`` are normalised by ``scene.json``: ``x' = (x - center) * scale``. Time is ``time_id / max(time_id)``
-over all frames (``warp_id`` when ``time_id`` is absent, as 4D-GS does). HyperNeRF has no test split: ``test``
-holds the ``val_ids`` frames, the ones methods are evaluated on.
+over all frames (``warp_id`` when ``time_id`` is absent, HyperNeRF's own ``get_time_id``). HyperNeRF has no test
+split: ``test`` holds the ``val_ids`` frames, the ones methods are evaluated on; a capture with empty ``val_ids``
+(the interp-* captures) is split as 4D-GS's ``hyper_loader.py`` does (every 4th of ``ids`` trains, those + 2
+without the last are held out).
 """
 
 from __future__ import annotations
@@ -32,7 +34,16 @@ from kgs4d.data._common import (
 )
 from kgs4d.data.frame import Frame, PointCloud, Scene
 from kgs4d.data.images import downscaled_size, image_size
-from kgs4d.data.validate import DatasetError, check_pose, check_time, json_array, json_key, json_number, read_json
+from kgs4d.data.validate import (
+    DatasetError,
+    MissingFileError,
+    check_pose,
+    check_time,
+    json_array,
+    json_key,
+    json_number,
+    read_json,
+)
 
 __all__ = ["is_hypernerf", "load_hypernerf"]
 
@@ -42,16 +53,34 @@ def is_hypernerf(root: Path) -> bool:
     return (root / "dataset.json").is_file()
 
 
-def _scene_info(path: Path) -> tuple[float, np.ndarray, float, float]:
-    """Scale, centre, near and far of ``scene.json``."""
+def _scene_info(path: Path) -> tuple[float, np.ndarray, tuple[float, float] | None]:
+    """Scale, centre and ``(near, far)`` of ``scene.json`` (``None`` when it gives neither)."""
     scene = read_json(path)
     scale = json_number(json_key(scene, "scale", path), path, "scale")
     center = json_array(json_key(scene, "center", path), (3,), path, "center")
     if scale <= 0:
         raise DatasetError(f"{path}: scale must be positive, got {scale}")
+    if "near" not in scene and "far" not in scene:
+        return scale, center, None
     near = json_number(json_key(scene, "near", path), path, "near")
     far = json_number(json_key(scene, "far", path), path, "far")
-    return scale, center, near, far
+    if not 0.0 <= near < far:
+        raise DatasetError(f"{path}: near and far must satisfy 0 <= near < far, got {near} and {far}")
+    return scale, center, (near, far)
+
+
+def _splits(dataset: Any, path: Path) -> tuple[list[str], list[str], list[str]]:
+    """Train ids, held-out ids and the ids times are normalised over.
+
+    With empty ``val_ids`` (the interp-* captures) the split is 4D-GS's ``hyper_loader.py`` one: every 4th of
+    ``ids`` trains, and the ids 2 after those, without the last, are held out.
+    """
+    train, val = _ids(dataset, "train_ids", path), _ids(dataset, "val_ids", path)
+    if val:
+        return train, val, train + val
+    ids = _ids(dataset, "ids", path)
+    first = list(range(0, len(ids), 4))
+    return [ids[i] for i in first], [ids[i + 2] for i in first[:-1]], ids
 
 
 def _ids(dataset: Any, key: str, path: Path) -> list[str]:
@@ -107,6 +136,12 @@ def _image_source(root: Path, item: str, size: tuple[int, int], downscale: int) 
             raise DatasetError(f"{prescaled}: image is {w}x{h}, expected {size[0]}x{size[1]} / {downscale}")
         return prescaled, 1, (w, h)
     full = root / "rgb" / "1x" / f"{item}.png"
+    if not full.is_file():
+        names = [p.parent.name[:-1] for p in root.glob(f"rgb/*x/{item}.png")]
+        factors = sorted(int(name) for name in names if name.isdigit())
+        if factors:
+            hint = f"rgb/{factors[0]}x/ has it: pass downscale={factors[0]}"
+            raise MissingFileError(f"{full}: image file is missing; {hint}")
     w, h = image_size(full)
     if (w, h) != size:
         raise DatasetError(f"{full}: image is {w}x{h}, but its camera file gives image_size {size[0]}x{size[1]}")
@@ -157,9 +192,16 @@ def _points(root: Path, center: np.ndarray, scale: float) -> PointCloud | None:
     if not path.is_file():
         return None
     try:
-        points = np.load(path).astype(np.float64)
+        loaded = np.load(path)
     except (OSError, ValueError) as err:
         raise DatasetError(f"{path}: cannot read point array ({err})") from None
+    if not isinstance(loaded, np.ndarray):
+        loaded.close()
+        raise DatasetError(f"{path}: is an .npz archive, expected one .npy array of points [P, 3]")
+    try:
+        points = loaded.astype(np.float64)
+    except (TypeError, ValueError) as err:
+        raise DatasetError(f"{path}: points are not numbers ({err})") from None
     if points.ndim != 2 or points.shape[1] != 3:
         raise DatasetError(f"{path}: points have shape {list(points.shape)}, expected [P, 3]")
     if len(points) == 0:
@@ -168,6 +210,28 @@ def _points(root: Path, center: np.ndarray, scale: float) -> PointCloud | None:
         raise DatasetError(f"{path}: point cloud holds non-finite values")
     xyz = torch.from_numpy((points - center) * scale).float()
     return PointCloud(points=xyz, colors=torch.full_like(xyz, 0.5))
+
+
+def _default_bounds(
+    points: PointCloud | None, frames: list[Frame], near_far: tuple[float, float] | None, where: Path
+) -> np.ndarray:
+    """The box ``[2, 3]`` of the points padded by 10%, else of the camera frusta between ``near`` and ``far``.
+
+    A phone capture faces forward, so the box of its camera centres would hold none of the scene.
+    """
+    if points is not None:
+        return box_of(points.points.numpy(), pad=0.1)
+    if near_far is None:
+        raise DatasetError(
+            f"{where}: no 'near' and 'far', and no points.npy, to bound the scene; pass bounds=(min, max)"
+        )
+    corners = []
+    for frame in frames:
+        c2w = np.linalg.inv(frame.viewmat.double().numpy())
+        pixels = np.array([[0, 0, 1], [frame.width, 0, 1], [0, frame.height, 1], [frame.width, frame.height, 1]])
+        rays = pixels @ np.linalg.inv(frame.K.double().numpy()).T  # camera coordinates at depth 1
+        corners += [(rays * depth) @ c2w[:3, :3].T + c2w[:3, 3] for depth in near_far]  # 4 corners a depth
+    return box_of(np.concatenate(corners))
 
 
 def load_hypernerf(
@@ -186,20 +250,22 @@ def load_hypernerf(
         downscale: integer factor to shrink images by; ``rgb/<downscale>x/`` is used when it exists.
         background: background option of the scene (HyperNeRF images are opaque; it colours empty renders).
         cache: read every image once now instead of on access.
-        bounds: scene box ``(min, max)``; default the box of the normalised ``points.npy`` (padded by 10%), or of
-            the camera centres when there are no points.
+        bounds: scene box ``(min, max)``; default the box of the normalised ``points.npy`` (padded by 10%), or
+            without points the box of the camera frusta between ``near`` and ``far`` (a ``DatasetError`` when
+            ``scene.json`` gives neither).
         allow_distortion: when ``False``, a camera with lens distortion or skew raises; when ``True`` (default)
             the coefficients are recorded on the frames (``Frame.distortion``), not applied, with one warning.
 
     Returns:
-        The scene, with ``near_far`` from ``scene.json`` (already in normalised units) and points coloured grey.
+        The scene, with ``near_far`` from ``scene.json`` (already in normalised units, ``None`` when absent) and
+        points coloured grey.
     """
     root = check_options(root, downscale, background)
     dataset_path, metadata_path, scene_path = root / "dataset.json", root / "metadata.json", root / "scene.json"
     dataset, metadata = read_json(dataset_path), read_json(metadata_path)
-    scale, center, near, far = _scene_info(scene_path)
-    train_ids, val_ids = _ids(dataset, "train_ids", dataset_path), _ids(dataset, "val_ids", dataset_path)
-    time_ids = {item: _time_index(metadata, item, metadata_path) for item in train_ids + val_ids}
+    scale, center, near_far = _scene_info(scene_path)
+    train_ids, val_ids, timed_ids = _splits(dataset, dataset_path)
+    time_ids = {item: _time_index(metadata, item, metadata_path) for item in timed_ids}
     last = max(time_ids.values(), default=0)
     times = {item: index / last if last else 0.0 for item, index in time_ids.items()}
     capture = _Capture(root, center, scale, downscale, metadata, times)
@@ -214,8 +280,7 @@ def load_hypernerf(
     train, val = [f for f, _ in train_checked], [f for f, _ in val_checked]
     check_train(train, dataset_path)
     points = _points(root, center, scale)
-    centres = np.stack([torch.linalg.inv(f.viewmat.double())[:3, 3].numpy() for f in train + val])
-    default = box_of(points.points.numpy() if points is not None else centres, pad=0.1)
+    default = bounds if bounds is not None else _default_bounds(points, train + val, near_far, scene_path)
     val = finish_split(val, cache)
     return Scene(
         root=root,
@@ -225,7 +290,7 @@ def load_hypernerf(
         bounds=make_bounds(bounds, default),
         points=points,
         background=background_option(background),
-        near_far=(near, far),
+        near_far=near_far,
     )
 
 

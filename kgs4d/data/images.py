@@ -39,6 +39,13 @@ def downscaled_size(width: int, height: int, downscale: int, path: Path | None =
     return small
 
 
+def _too_large(path: Path, err: Image.DecompressionBombError) -> DatasetError:
+    return DatasetError(
+        f"{path}: image too large for Pillow's decompression-bomb check ({err}); raise PIL.Image.MAX_IMAGE_PIXELS "
+        "if the file is trusted"
+    )
+
+
 def image_size(path: Path) -> tuple[int, int]:
     """Read the size of an image from its header, without decoding the pixels.
 
@@ -53,6 +60,8 @@ def image_size(path: Path) -> tuple[int, int]:
     try:
         with Image.open(path) as im:
             return im.size
+    except Image.DecompressionBombError as err:
+        raise _too_large(path, err) from None
     except (UnidentifiedImageError, OSError) as err:
         raise DatasetError(f"{path}: cannot decode image ({err})") from None
 
@@ -72,6 +81,8 @@ def _open(path: Path, mode: str | None, *, to_8bit: bool = False) -> Image.Image
             return im.convert(mode)
     except DatasetError:
         raise
+    except Image.DecompressionBombError as err:
+        raise _too_large(path, err) from None
     except (UnidentifiedImageError, OSError, ValueError) as err:
         raise DatasetError(f"{path}: cannot decode image ({err})") from None
 

@@ -23,7 +23,11 @@ MIN_SQUARED_DISTANCE = 1e-7
 def random_points(
     bounds: tuple[torch.Tensor, torch.Tensor], n: int, generator: torch.Generator | None = None
 ) -> PointCloud:
-    """Uniform random points with uniform random colours in a box (the D-NeRF protocol of 4D-GS, a few thousand).
+    """Uniform random points with uniform random colours in a box.
+
+    kgs4d starts a scene without a point cloud from these (``init_points``, 2000 by default as 4D-GS on D-NeRF)
+    in ``scene.bounds``. 4D-GS's random start differs: its points fill [-1.3, 1.3]^3 and are all grey (colours
+    0.5 to 0.5011), where kgs4d's fill the scene box (D-NeRF: [-1.5, 1.5]^3) with colours uniform in [0, 1].
 
     Args:
         bounds: the box ``(min [3], max [3])``; the points take its dtype and device.

@@ -3,8 +3,9 @@
 Conventions (see ``docs/data.md``): ``w2c`` [T][C][4][4] are world-to-camera transforms in OpenCV axes and ``k``
 [T][C][3][3] the intrinsics; both pass unchanged, as Dynamic 3D Gaussians passes them to its rasterizer (whose
 pixel centres lie at ``i + 0.5``, kgs4d's convention). Images are ``ims/<fn>``, masks ``seg/<fn>`` with a ``.png``
-extension (non-zero is foreground). Time step ``t`` of ``T`` has time ``t / (T - 1)``. ``init_pt_cld.npz`` holds
-``data`` [P, 7]: xyz, rgb in [0, 1], segmentation.
+extension (non-zero is foreground). Time step ``t`` has time ``t / (T - 1)`` with ``T`` the number of steps of
+``train_meta.json``, in both meta files (step ``t`` is one instant in both; a test file with more steps is an
+error). ``init_pt_cld.npz`` holds ``data`` [P, 7]: xyz, rgb in [0, 1], segmentation.
 """
 
 from __future__ import annotations
@@ -47,8 +48,22 @@ def _table(meta: Any, key: str, path: Path) -> list[list[Any]]:
     return table
 
 
-def _read_meta(root: Path, name: str, downscale: int, masks: bool) -> list[Frame]:
-    """The frames of one meta file, cameras checked and image headers probed, images not yet read."""
+def _check_intrinsics(K: np.ndarray, path: Path, where: str) -> None:
+    """``k`` must be ``[[fx, s, cx], [0, fy, cy], [0, 0, 1]]`` with ``fx, fy > 0``, what the rasterizer reads."""
+    if K[0, 0] <= 0 or K[1, 1] <= 0 or K[1, 0] != 0 or list(K[2]) != [0.0, 0.0, 1.0]:
+        raise DatasetError(
+            f"{path}: k{where} = {K.tolist()} is not an intrinsics matrix [[fx, s, cx], [0, fy, cy], [0, 0, 1]] "
+            "with fx, fy > 0"
+        )
+
+
+def _read_meta(
+    root: Path, name: str, downscale: int, masks: bool, train_steps: int | None = None
+) -> tuple[list[Frame], int]:
+    """The frames and the number of time steps of one meta file, cameras checked and image headers probed.
+
+    Times are normalised by ``train_steps`` (the number of steps of ``train_meta.json``), default this file's.
+    """
     path = root / name
     meta = read_json(path)
     width = int(json_number(json_key(meta, "w", path), path, "w"))
@@ -58,6 +73,9 @@ def _read_meta(root: Path, name: str, downscale: int, masks: bool) -> list[Frame
     for key, table in tables.items():
         if len(table) != steps or any(len(row) != len(tables["fn"][t]) for t, row in enumerate(table)):
             raise DatasetError(f"{path}: {key!r} and 'fn' differ in their number of times or cameras")
+    train_steps = steps if train_steps is None else train_steps
+    if steps > train_steps:
+        raise DatasetError(f"{path}: {steps} time steps, more than the {train_steps} of train_meta.json")
     small = downscaled_size(width, height, downscale, path)
     seg = root / "seg"
     frames, paths = [], []
@@ -67,6 +85,7 @@ def _read_meta(root: Path, name: str, downscale: int, masks: bool) -> list[Frame
             if not isinstance(fn, str) or not fn:
                 raise DatasetError(f"{path}: fn{where} must be a file name, got {fn!r}")
             K = json_array(tables["k"][t][c], (3, 3), path, f"k{where}")
+            _check_intrinsics(K, path, where)
             w2c = json_array(tables["w2c"][t][c], (4, 4), path, f"w2c{where}")
             check_pose(w2c, path, f"w2c{where}")
             camera_id = tables["cam_id"][t][c]
@@ -77,7 +96,7 @@ def _read_meta(root: Path, name: str, downscale: int, masks: bool) -> list[Frame
                 raise MissingFileError(f"{mask_path}: mask file is missing (seg/ exists; pass masks=False)")
             paths.append(root / "ims" / fn)
             K = scale_intrinsics(K, small[0] / width, small[1] / height)
-            time = t / (steps - 1) if steps > 1 else 0.0
+            time = t / (train_steps - 1) if train_steps > 1 else 0.0
             frame = make_frame(
                 w2c, K, small, time, camera_id=camera_id, image_path=paths[-1], mask_path=mask_path, downscale=downscale
             )
@@ -85,7 +104,7 @@ def _read_meta(root: Path, name: str, downscale: int, masks: bool) -> list[Frame
     found = probe_sizes(paths, path) if paths else (width, height)
     if found != (width, height):
         raise DatasetError(f"{path}: images are {found[0]}x{found[1]}, but 'w' and 'h' give {width}x{height}")
-    return frames
+    return frames, steps
 
 
 def _points(root: Path) -> PointCloud | None:
@@ -136,9 +155,9 @@ def load_panoptic(
         The scene: ``train`` from ``train_meta.json``, ``test`` from ``test_meta.json``, ``val`` empty.
     """
     root = check_options(root, downscale, background)
-    train = _read_meta(root, "train_meta.json", downscale, masks)
+    train, steps = _read_meta(root, "train_meta.json", downscale, masks)
     check_train(train, root / "train_meta.json")
-    test = _read_meta(root, "test_meta.json", downscale, masks) if (root / "test_meta.json").is_file() else []
+    test = _read_meta(root, "test_meta.json", downscale, masks, steps)[0] if (root / "test_meta.json").is_file() else []
     points = _points(root) if load_points else None
     centres = np.stack([torch.linalg.inv(f.viewmat.double())[:3, 3].numpy() for f in train])
     default = box_of(points.points.numpy() if points is not None else centres, pad=0.1)

@@ -1,5 +1,6 @@
 import json
 import math
+import warnings
 
 import numpy as np
 import pytest
@@ -111,3 +112,29 @@ def test_downscale_of_odd_sizes_scales_K_by_the_size_ratio(tmp_path):
     torch.testing.assert_close(frame.K[0], full.train[0].K[0] * 4 / 9)
     torch.testing.assert_close(frame.K[1], full.train[0].K[1] * 3 / 7)
     assert frame.K[0, 2].item() == pytest.approx(2.0) and frame.K[1, 2].item() == pytest.approx(1.5)  # centres
+
+
+def _random_start_ply(path, *, float_colors: bool):
+    """What 3D-GS / D3DGS readNerfSyntheticInfo write: uniform in [-1.3, 1.3]^3, colours SH2RGB(U(0, 1/255))."""
+    rng = np.random.default_rng(0)
+    colors = rng.random((500, 3)) / 255.0 * 0.28209479177387814 + 0.5
+    points = rng.random((500, 3)) * 2.6 - 1.3
+    write_ply(path, points, colors if float_colors else colors * 255, binary=True, float_colors=float_colors)
+
+
+@pytest.mark.parametrize("float_colors", [False, True])
+def test_points3d_ply_of_3dgs_random_start_is_ignored(tmp_path, float_colors):
+    root = write_dnerf(tmp_path / "scene")
+    _random_start_ply(root / "points3d.ply", float_colors=float_colors)
+    with pytest.warns(UserWarning, match=r"points3d.ply: ignored, it holds the random grey points 3D-GS"):
+        assert load_dnerf(root).points is None
+
+
+def test_points3d_ply_without_colours_is_kept(tmp_path):
+    root = write_dnerf(tmp_path / "scene")
+    header = "ply\nformat ascii 1.0\nelement vertex 2\nproperty float x\nproperty float y\nproperty float z\n"
+    (root / "points3d.ply").write_text(header + "end_header\n0 0 0\n1 0.5 -1\n")
+    with warnings.catch_warnings():
+        warnings.simplefilter("error")
+        points = load_dnerf(root).points
+    assert points is not None and len(points.points) == 2

@@ -81,3 +81,75 @@ def test_distortion_is_recorded_with_a_warning_or_refused(tmp_path):
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         load_hypernerf(write_hypernerf(tmp_path / "clean"), allow_distortion=False)
+
+
+def _add_id(root, item: str, time_id: int) -> None:
+    """Another id, a copy of t0's camera and image with its own time."""
+    for folder in ("camera", "rgb/1x"):
+        suffix = ".json" if folder == "camera" else ".png"
+        (root / folder / f"{item}{suffix}").write_bytes((root / folder / f"t0{suffix}").read_bytes())
+    metadata = json.loads((root / "metadata.json").read_text())
+    metadata[item] = {"warp_id": time_id, "appearance_id": 0, "camera_id": 0, "time_id": time_id}
+    (root / "metadata.json").write_text(json.dumps(metadata))
+
+
+def test_empty_val_ids_split_ids_as_4dgs_interp(tmp_path):
+    # 4D-GS hyper_loader.py: i_train = every 4th of ids, i_test = (i_train + 2)[:-1]; times over all ids.
+    root = write_hypernerf(tmp_path / "cap")
+    _add_id(root, "t4", 6)
+    dataset = json.loads((root / "dataset.json").read_text())
+    dataset["ids"] = dataset["ids"] + ["t4"]  # t0 t1 t2 t3 v0 v1 t4
+    dataset["train_ids"], dataset["val_ids"] = dataset["ids"], []
+    (root / "dataset.json").write_text(json.dumps(dataset))
+    scene = load_hypernerf(root)
+    assert [f.image_path.stem for f in scene.train] == ["t0", "v0"]
+    assert [f.image_path.stem for f in scene.test] == ["t2"] and scene.val is scene.test  # 6 (t4) is dropped
+    assert [f.time for f in scene.train + scene.test] == [0.0, 0.0, 2 / 6]
+
+
+def _frustum_corners(frame, depths):
+    uv = torch.tensor([[0.0, 0.0], [frame.width, 0.0], [0.0, frame.height], [frame.width, frame.height]])
+    cam = frame.camera()
+    return torch.cat([cam.unproject(uv[None], torch.full((1, 4, 1), d))[0] for d in depths])
+
+
+def test_bounds_without_points_are_the_camera_frusta(tmp_path):
+    root = write_hypernerf(tmp_path / "cap")
+    (root / "points.npy").unlink()
+    scene = load_hypernerf(root)
+    corners = torch.cat([_frustum_corners(f, (0.1, 2.0)) for f in scene.train + scene.val])
+    torch.testing.assert_close(scene.bounds[0], corners.min(0).values - 1e-3)
+    torch.testing.assert_close(scene.bounds[1], corners.max(0).values + 1e-3)
+    for frame in scene.train:  # the scene in front of each camera lies inside
+        ahead = torch.linalg.inv(frame.viewmat.double()).float() @ torch.tensor([0.0, 0.0, 1.0, 1.0])
+        assert ((ahead[:3] > scene.bounds[0]) & (ahead[:3] < scene.bounds[1])).all()
+
+
+def test_no_points_and_no_near_far_needs_bounds(tmp_path):
+    root = write_hypernerf(tmp_path / "cap")
+    (root / "points.npy").unlink()
+    (root / "scene.json").write_text(json.dumps({"scale": 0.5, "center": [1.0, 2.0, 3.0]}))
+    with pytest.raises(DatasetError, match=r"scene.json: no 'near' and 'far', and no points.npy.*bounds="):
+        load_hypernerf(root)
+    scene = load_hypernerf(root, bounds=((-1, -1, -1), (1, 1, 1)))
+    assert scene.near_far is None and scene.bounds[1].tolist() == [1.0, 1.0, 1.0]
+    (root / "scene.json").write_text(json.dumps({"scale": 0.5, "center": [1, 2, 3], "near": 2.0, "far": 1.0}))
+    with pytest.raises(DatasetError, match=r"scene.json: near and far must satisfy 0 <= near < far"):
+        load_hypernerf(root, bounds=((-1, -1, -1), (1, 1, 1)))
+
+
+def test_points_npz_archive_is_a_dataset_error(tmp_path):
+    root = write_hypernerf(tmp_path / "cap")
+    with open(root / "points.npy", "wb") as f:
+        np.savez(f, points=np.zeros((3, 3)))
+    with pytest.raises(DatasetError, match=r"points.npy: is an .npz archive"):
+        load_hypernerf(root)
+
+
+def test_missing_1x_with_2x_suggests_downscale_2(tmp_path):
+    root = write_hypernerf(tmp_path / "cap", prescaled=True)
+    for path in (root / "rgb" / "1x").iterdir():
+        path.unlink()
+    with pytest.raises(DatasetError, match=r"rgb.1x.t0\.png: image file is missing; rgb/2x/ has it: pass downscale=2"):
+        load_hypernerf(root)
+    assert len(load_hypernerf(root, downscale=2).train) == 4

@@ -102,3 +102,11 @@ def test_read_image_rejects_32bit_integer_and_float_images(tmp_path, dtype, mode
     assert Image.open(tmp_path / "deep.tif").mode == mode
     with pytest.raises(DatasetError, match=rf"deep.tif: image mode '{mode}' .* not supported"):
         read_image(tmp_path / "deep.tif")
+
+
+def test_decompression_bomb_is_a_dataset_error(tmp_path, monkeypatch):
+    Image.fromarray(np.zeros((100, 100, 3), dtype=np.uint8)).save(tmp_path / "big.png")
+    monkeypatch.setattr(Image, "MAX_IMAGE_PIXELS", 4000)  # over twice the limit: Pillow raises
+    for read in (image_size, read_image):
+        with pytest.raises(DatasetError, match=r"big.png: image too large .* PIL.Image.MAX_IMAGE_PIXELS"):
+            read(tmp_path / "big.png")

@@ -57,6 +57,7 @@ def test_random_points_in_bounds_and_reproducible():
     assert (a.colors >= 0).all() and (a.colors <= 1).all()
     assert (a.points.min(0).values - bounds[0]).abs().max() < 0.01  # the box is filled, not a corner of it
     assert (a.points.max(0).values - bounds[1]).abs().max() < 0.01
+    assert a.colors.std() > 0.25  # uniform in [0, 1] (std 0.29), unlike 4D-GS's grey random start
 
 
 def test_init_gaussians_layout_and_values():

@@ -1,10 +1,11 @@
 import json
 
 import numpy as np
+import pytest
 import torch
 from PIL import Image
 
-from kgs4d.data import frame_mask, frame_pixels, load_panoptic
+from kgs4d.data import DatasetError, frame_mask, frame_pixels, load_panoptic
 from tests.data.dataset_writers import write_panoptic
 
 
@@ -53,3 +54,40 @@ def test_point_cloud_bounds_and_downscale(tmp_path):
 def test_single_time_step_has_time_zero(tmp_path):
     scene = load_panoptic(write_panoptic(tmp_path / "seq", steps=1, seg=False), load_points=False)
     assert [f.time for f in scene.train] == [0.0, 0.0] and scene.points is None and scene.train[0].mask is None
+
+
+@pytest.mark.parametrize(
+    "K",
+    [
+        [[0.0, 0.0, 5.0], [0.0, 21.0, 4.0], [0.0, 0.0, 1.0]],  # fx = 0
+        [[20.0, 0.0, 5.0], [0.0, -21.0, 4.0], [0.0, 0.0, 1.0]],  # fy < 0
+        [[20.0, 0.0, 5.0], [0.5, 21.0, 4.0], [0.0, 0.0, 1.0]],  # k[1][0] != 0
+        [[20.0, 0.0, 5.0], [0.0, 21.0, 4.0], [0.0, 0.0, 0.0]],  # last row not [0, 0, 1]
+    ],
+)
+def test_bad_intrinsics_are_a_dataset_error(tmp_path, K):
+    root = write_panoptic(tmp_path / "seq", steps=2, seg=False)
+    meta = json.loads((root / "train_meta.json").read_text())
+    meta["k"][1][0] = K
+    (root / "train_meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=r"train_meta.json: k\[1\]\[0\] = .* is not an intrinsics matrix"):
+        load_panoptic(root)
+
+
+def _keep_steps(path, steps):
+    meta = json.loads(path.read_text())
+    path.write_text(
+        json.dumps({key: value[:steps] if isinstance(value, list) else value for key, value in meta.items()})
+    )
+
+
+def test_test_times_use_the_train_number_of_steps(tmp_path):
+    root = write_panoptic(tmp_path / "seq", steps=3, seg=False)
+    _keep_steps(root / "test_meta.json", 2)
+    scene = load_panoptic(root)
+    assert [f.time for f in scene.train] == [0.0, 0.0, 0.5, 0.5, 1.0, 1.0]
+    assert [f.time for f in scene.test] == [0.0, 0.5]  # step 1 is one instant in both files
+    root = write_panoptic(tmp_path / "seq2", steps=3, seg=False)
+    _keep_steps(root / "train_meta.json", 2)
+    with pytest.raises(DatasetError, match="test_meta.json: 3 time steps, more than the 2 of train_meta.json"):
+        load_panoptic(root)
