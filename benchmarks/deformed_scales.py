@@ -23,6 +23,7 @@ Gaussians and without those below ``--below`` at every time, and the render FPS 
 from __future__ import annotations
 
 import argparse
+import copy
 import json
 import math
 from pathlib import Path
@@ -86,7 +87,11 @@ def without_small(model, largest: torch.Tensor, below: float):
 
     keep = ~(largest < math.log(below)).all(dim=0)
     splats = {k: model.splats[k].detach()[keep] for k in SPLAT_KEYS}
-    return DynamicGaussians(splats, model.field, model.sh_degree, model.field_dtype)
+    field = model.field
+    if hasattr(field, "remap"):  # a copy that follows the kept rows (a per-Gaussian embedding; else a no-op)
+        field = copy.deepcopy(field)
+        field.remap(torch.nonzero(keep).flatten())
+    return DynamicGaussians(splats, field, model.sh_degree, model.field_dtype)
 
 
 def main(argv: list[str] | None = None) -> int:

@@ -103,6 +103,22 @@ def test_without_small_drops_what_the_field_shrinks_and_scores_both(tmp_path, ca
     assert json.loads(capsys.readouterr().out.strip())["below_at_every_time"] == 1.0
 
 
+def test_without_small_keeps_the_rows_of_a_per_gaussian_embedding():
+    """An embedding field must follow the kept rows (it was shared unchanged: its rows no longer matched)."""
+    bench = load_benchmark("deformed_scales")
+    model = _model()
+    embedded = {"f_init": "embedding", "num_gaussians": 40, "feature_dim": 4, "module_hidden": 8, "branch_width": 8,
+                "fusion_hidden": 8, "fusion_dim": 8, "head_hidden": 8}  # fmt: skip
+    model = DynamicGaussians(dict(model.splats), default_field_factory("hybrid", BOUNDS, embedded), 0)
+    with torch.no_grad():
+        model.field.f_init.weight.normal_()
+        model.field.head_translation[-1].weight.normal_()  # motion that depends on each row
+    kept = bench.without_small(model, torch.where(torch.arange(40) % 2 == 1, -9.0, -2.0)[None], 0.002)
+    assert kept.field.f_init.weight.shape[0] == 20 and model.field.f_init.weight.shape[0] == 40  # a copy
+    for t in (0.2, 0.7):
+        torch.testing.assert_close(gaussians_at(kept, t)["means"], gaussians_at(model, t)["means"][0::2])
+
+
 def test_bad_arguments_and_static_models_are_named(tmp_path, capsys):
     bench = load_benchmark("deformed_scales")
     model = _model()
