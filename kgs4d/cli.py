@@ -253,7 +253,7 @@ def _old_run_files(out: Path, overwrite: bool) -> list[Path]:
 
 
 def _cmd_train(args: argparse.Namespace) -> int:
-    from kgs4d.eval import eval_background, evaluate, write_report
+    from kgs4d.eval import eval_background, evaluate, strict_json, write_report
     from kgs4d.export import save_model
     from kgs4d.train import Trainer, config_to_dict
 
@@ -290,13 +290,13 @@ def _cmd_train(args: argparse.Namespace) -> int:
         background = eval_background(trainer.config.background)
         result.update(evaluate(trainer.model, scene, trainer.rasterize_fn, background=background))
     write_report(result, args.out)
-    print(json.dumps({k: v for k, v in result.items() if k != "per_view"}, indent=2))
+    print(strict_json({k: v for k, v in result.items() if k != "per_view"}))
     print(f"model: {model_path}", file=sys.stderr)
     return 0
 
 
 def _cmd_eval(args: argparse.Namespace) -> int:
-    from kgs4d.eval import eval_background, evaluate, write_report
+    from kgs4d.eval import eval_background, evaluate, strict_json, write_report
     from kgs4d.export import read_model
     from kgs4d.train import default_rasterize_fn
 
@@ -308,7 +308,7 @@ def _cmd_eval(args: argparse.Namespace) -> int:
     result = evaluate(loaded.model, scene, default_rasterize_fn(), split=args.split, background=background,
                       out_dir=out / "renders")  # fmt: skip
     write_report({"method": loaded.config.method, **result}, out, name=f"eval_{args.split}")
-    print(json.dumps({k: v for k, v in result.items() if k != "per_view"}, indent=2))
+    print(strict_json({k: v for k, v in result.items() if k != "per_view"}))
     return 0
 
 

@@ -13,7 +13,15 @@ from kgs4d.eval.metrics import (
     ssim_kornia,
     to_bchw,
 )
-from kgs4d.eval.runner import METRIC_KEYS, eval_background, evaluate, markdown_table, render_frames, write_report
+from kgs4d.eval.runner import (
+    METRIC_KEYS,
+    eval_background,
+    evaluate,
+    markdown_table,
+    render_frames,
+    strict_json,
+    write_report,
+)
 
 __all__ = [
     "METRIC_KEYS",
@@ -31,6 +39,7 @@ __all__ = [
     "ssim_3dgs",
     "ssim_3dgs_map",
     "ssim_kornia",
+    "strict_json",
     "to_bchw",
     "write_report",
 ]

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 
@@ -27,6 +28,8 @@ def quality_time_chart(
 ) -> Path:
     """Draw one polyline per method of ``(time, value)`` points and save a PNG.
 
+    Points with a non-finite time or value (the PSNR of a bit-exact or NaN render) are left out.
+
     Args:
         series: points of each method, in time order.
         path: the PNG to write.
@@ -40,9 +43,10 @@ def quality_time_chart(
     """
     from PIL import Image, ImageDraw
 
-    points = [p for pts in series.values() for p in pts]
-    if not points:
+    if not any(series.values()):
         raise ValueError("quality_time_chart needs at least one point")
+    series = {name: [(t, v) for t, v in pts if math.isfinite(t) and math.isfinite(v)] for name, pts in series.items()}
+    points = [p for pts in series.values() for p in pts] or [(0.0, 0.0)]
     w, h = size
     left, right, top, bottom = 70, 20, 40, 60
     x0, x1 = 0.0, max(p[0] for p in points) or 1.0

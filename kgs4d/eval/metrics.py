@@ -9,11 +9,14 @@ Two SSIMs are provided and always named:
   padding, averaged over the full map), built on :func:`kornia.filters.filter2d_separable`. kgs4d trains with it and
   reports it as ``ssim`` so that numbers compare with the paper's tables.
 - :func:`ssim_kornia`: :func:`kornia.metrics.ssim` (reflection padding), reported as ``ssim_kornia``.
+
+:func:`ms_ssim` is pytorch-msssim's ``ms_ssim`` (the common reference implementation), with a fallback for small images.
+
+Inputs are floating-point colours in [0, 1] (checked, with an error naming the argument); inputs that require grad
+(the training loss on raw renders, which may exceed 1) are not range-checked.
 """
 
 from __future__ import annotations
-
-import math
 
 import kornia
 import torch
@@ -55,24 +58,45 @@ def quantize_8bit(image: torch.Tensor) -> torch.Tensor:
     """Round colours in [0, 1] to the 256 levels of an 8-bit image, as the D-NeRF protocol scores them.
 
     Args:
-        image: colours, any shape.
+        image: floating-point colours, any shape; a uint8 image is already on the grid and comes back as it is.
 
     Returns:
         Clamped colours on the 8-bit grid, same shape and dtype.
+
+    Raises:
+        TypeError: an integer image other than uint8.
     """
+    if image.dtype == torch.uint8:
+        return image.clone()
+    if not image.is_floating_point():
+        raise TypeError(f"quantize_8bit takes floating-point colours in [0, 1] or uint8, got {image.dtype}")
     return torch.round(image.clamp(0.0, 1.0) * 255.0) / 255.0
 
 
-def _check_pair(image: torch.Tensor, target: torch.Tensor) -> None:
+def _check_pair(image: torch.Tensor, target: torch.Tensor, max_val: float = 1.0) -> None:
+    """Same shapes, floating point, values in [0, max_val] (NaN passes; inputs that require grad are not scanned)."""
     KORNIA_CHECK_SHAPE(image, ["*", "H", "W", "D"])
     KORNIA_CHECK(
         image.shape == target.shape,
         f"image and target must have the same shape, got {tuple(image.shape)} and {tuple(target.shape)}",
     )
+    for name, x in (("image", image), ("target", target)):
+        if not x.is_floating_point():
+            raise TypeError(f"{name} must be floating point in [0, {max_val:g}], got {x.dtype} (divide 8-bit by 255)")
+    if image.requires_grad or target.requires_grad:
+        return
+    tol = 1e-6 * max_val
+    for name, x in (("image", image), ("target", target)):
+        if bool(((x < -tol) | (x > max_val + tol)).any()):
+            finite = x[torch.isfinite(x)]
+            seen = f"[{float(finite.min()):g}, {float(finite.max()):g}]" if finite.numel() else "infinite values"
+            raise ValueError(f"{name} values must lie in [0, {max_val:g}], got {seen} (8-bit values? divide by 255)")
 
 
 def psnr(image: torch.Tensor, target: torch.Tensor, max_val: float = 1.0) -> torch.Tensor:
     """Peak signal-to-noise ratio of each image, in dB (3D-GS averages it over images, not pixels).
+
+    Identical images give ``inf``, as in 3D-GS.
 
     Args:
         image: renders, [..., H, W, D].
@@ -82,7 +106,7 @@ def psnr(image: torch.Tensor, target: torch.Tensor, max_val: float = 1.0) -> tor
     Returns:
         PSNR of each image, [...].
     """
-    _check_pair(image, target)
+    _check_pair(image, target, max_val)
     mse = (image - target).pow(2).mean(dim=(-3, -2, -1))
     return 10.0 * torch.log10(max_val**2 / mse)
 
@@ -114,12 +138,15 @@ def ssim_3dgs_map(image: torch.Tensor, target: torch.Tensor, window_size: int = 
 
 
 def _local_moments(
-    x: torch.Tensor, y: torch.Tensor, window_size: int, sigma: float
+    x: torch.Tensor, y: torch.Tensor, window_size: int, sigma: float, padding: str = "same"
 ) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor, torch.Tensor]:
-    """Windowed means, variances and covariance of x and y [B, D, H, W], zero-padded, in one separable blur."""
+    """Windowed means, variances and covariance of x and y [B, D, H, W] in one separable blur.
+
+    ``padding="same"`` zero-pads (the maps keep the image size); ``"valid"`` keeps only full windows.
+    """
     kernel = _gaussian_window(window_size, sigma, x)
     stacked = torch.cat([x, y, x * x, y * y, x * y], dim=1)
-    blurred = kornia.filters.filter2d_separable(stacked, kernel, kernel, border_type="constant")
+    blurred = kornia.filters.filter2d_separable(stacked, kernel, kernel, border_type="constant", padding=padding)
     mu1, mu2, e11, e22, e12 = blurred.chunk(5, dim=1)
     return mu1, mu2, e11 - mu1 * mu1, e22 - mu2 * mu2, e12 - mu1 * mu2
 
@@ -156,25 +183,27 @@ def ssim_kornia(image: torch.Tensor, target: torch.Tensor, window_size: int = 11
 
 
 def _ms_ssim_levels(height: int, width: int, window_size: int) -> int:
-    """Scales that fit: the coarsest one must still be at least one window wide (at most five)."""
-    side = min(height, width)
-    if side < window_size:
-        return 1
-    return max(1, min(len(MS_SSIM_WEIGHTS), 1 + int(math.floor(math.log2(side / window_size)))))
+    """Scales whose images are still at least one window wide (at most five); pooling halves a side, rounding up.
 
-
-def _contrast_structure(x: torch.Tensor, y: torch.Tensor, window_size: int, sigma: float) -> torch.Tensor:
-    """The contrast-structure term of SSIM averaged over each image, [B]."""
-    _, _, s1, s2, s12 = _local_moments(x, y, window_size, sigma)
-    return ((2.0 * s12 + _C2) / (s1 + s2 + _C2)).mean(dim=(1, 2, 3))
+    Five scales fit exactly when the smaller side exceeds ``16 (window_size - 1)``, pytorch-msssim's condition.
+    """
+    side, levels = min(height, width), 0
+    while levels < len(MS_SSIM_WEIGHTS) and side >= window_size:
+        levels, side = levels + 1, (side + 1) // 2
+    return levels
 
 
 def ms_ssim(image: torch.Tensor, target: torch.Tensor, window_size: int = 11, sigma: float = 1.5) -> torch.Tensor:
-    """Multi-scale SSIM (Wang et al. 2003) with the zero-padded Gaussian window of :func:`ssim_3dgs`.
+    """Multi-scale SSIM (Wang et al. 2003) as pytorch-msssim's ``ms_ssim`` and TensorFlow's ``ssim_multiscale``.
 
-    Contrast-structure terms of the finer scales and the full SSIM of the coarsest scale are combined with the
-    standard exponents; images are halved by 2x2 average pooling between scales. Images too small for five
-    scales use as many as fit (the coarsest at least ``window_size`` wide) with the exponents renormalised.
+    Per channel: the Gaussian window is applied without padding (only full windows); the contrast-structure terms
+    of the four finer scales and the SSIM of the coarsest, each averaged over its map and clamped at 0, are raised
+    to :data:`MS_SSIM_WEIGHTS` (as given, not renormalised) and multiplied; the result is then averaged over the
+    channels. Between scales, 2x2 average pooling with padding ``[H % 2, W % 2]`` (zeros counted) halves the image.
+
+    pytorch-msssim refuses images whose smaller side is 160 px or less. Here they use as many scales as fit (the
+    coarsest still at least ``window_size`` wide) with the exponents renormalised to sum to 1; those values are
+    not comparable with pytorch-msssim's (which has none).
 
     Args:
         image: renders in [0, 1], [..., H, W, D].
@@ -184,19 +213,28 @@ def ms_ssim(image: torch.Tensor, target: torch.Tensor, window_size: int = 11, si
 
     Returns:
         MS-SSIM of each image, [...].
+
+    Raises:
+        ValueError: images smaller than the window.
     """
     _check_pair(image, target)
     x, y = to_bchw(image), to_bchw(target)
     levels = _ms_ssim_levels(x.shape[-2], x.shape[-1], window_size)
+    if levels == 0:
+        raise ValueError(f"ms_ssim needs images of at least {window_size} px a side, got {tuple(x.shape[-2:])}")
     weights = torch.tensor(MS_SSIM_WEIGHTS[:levels], device=x.device, dtype=x.dtype)
-    weights = weights / weights.sum()
+    if levels < len(MS_SSIM_WEIGHTS):
+        weights = weights / weights.sum()
     values = []
     for level in range(levels):
+        if level > 0:
+            padding = (x.shape[-2] % 2, x.shape[-1] % 2)
+            x = torch.nn.functional.avg_pool2d(x, 2, padding=padding)
+            y = torch.nn.functional.avg_pool2d(y, 2, padding=padding)
+        mu1, mu2, s1, s2, s12 = _local_moments(x, y, window_size, sigma, padding="valid")
+        term = (2.0 * s12 + _C2) / (s1 + s2 + _C2)
         if level == levels - 1:
-            values.append(ssim_3dgs_map(x, y, window_size, sigma).mean(dim=(1, 2, 3)).clamp_min(0.0))
-            break
-        values.append(_contrast_structure(x, y, window_size, sigma).clamp_min(0.0))
-        x = torch.nn.functional.avg_pool2d(x, 2)
-        y = torch.nn.functional.avg_pool2d(y, 2)
-    stacked = torch.stack(values, dim=-1)
-    return torch.prod(stacked**weights, dim=-1).reshape(image.shape[:-3])
+            term = term * (2.0 * mu1 * mu2 + _C1) / (mu1 * mu1 + mu2 * mu2 + _C1)
+        values.append(term.mean(dim=(-2, -1)).clamp_min(0.0))  # [B, D]
+    per_channel = torch.prod(torch.stack(values) ** weights[:, None, None], dim=0)
+    return per_channel.mean(dim=1).reshape(image.shape[:-3])

@@ -3,8 +3,10 @@
 from __future__ import annotations
 
 import json
+import math
 import statistics
 import time
+import warnings
 from collections.abc import Mapping, Sequence
 from pathlib import Path
 from typing import Any
@@ -16,7 +18,15 @@ from kgs4d.data import Frame, Scene, background_color, frame_rgb
 from kgs4d.eval.lpips_metric import LpipsScorer, lpips_status
 from kgs4d.eval.metrics import ms_ssim, psnr, quantize_8bit, ssim_3dgs, ssim_kornia
 
-__all__ = ["METRIC_KEYS", "eval_background", "evaluate", "markdown_table", "render_frames", "write_report"]
+__all__ = [
+    "METRIC_KEYS",
+    "eval_background",
+    "evaluate",
+    "markdown_table",
+    "render_frames",
+    "strict_json",
+    "write_report",
+]
 
 METRIC_KEYS = ("psnr", "ssim", "ssim_kornia", "ms_ssim", "lpips")
 """Per-view metrics: ``ssim`` is the 3D-GS variant (comparable with the paper), ``ssim_kornia`` Kornia's."""
@@ -68,7 +78,10 @@ def evaluate(
 
     Render FPS is one over the median time of rendering one view (deformation plus rasterization, no scoring),
     measured after ``warmup`` untimed renders. LPIPS is scored only when available offline (see
-    :func:`kgs4d.eval.lpips_status`); otherwise it is ``None`` with the reason in ``lpips_note``.
+    :func:`kgs4d.eval.lpips_status`); otherwise, or when the scorer fails to load or run, it is ``None`` with the
+    reason in ``lpips_note``. A view that is bit-exact after quantisation has PSNR ``inf`` (as in 3D-GS, and so
+    has the mean); a render with NaN pixels is scored NaN with a warning naming the view. ``ms_ssim`` is ``None``
+    for views smaller than its 11 px window.
 
     Args:
         model: a :class:`kgs4d.train.DynamicGaussians`.
@@ -97,10 +110,13 @@ def evaluate(
     device = next(model.parameters()).device
     render_frames(model, frames[: max(warmup, 0)], rasterize_fn, bg)
     renders = render_frames(model, frames, rasterize_fn, bg)
-    ok, note = lpips_status(lpips_net) if lpips_net is not None else (False, "LPIPS not requested")
-    scorer = LpipsScorer(lpips_net, device) if ok and lpips_net is not None else None
-    per_view = []
+    scorer, note = _lpips_scorer(lpips_net, device)
+    per_view: list[dict[str, Any]] = []
     for i, (f, (rgb, _)) in enumerate(zip(frames, renders, strict=True)):
+        nan = int(torch.isnan(rgb).any(dim=-1).sum())
+        if nan:
+            warnings.warn(f"evaluate: the render of {split} view {i} (time {f.time:g}) has {nan} NaN pixels; its "
+                          "scores are NaN", stacklevel=2)  # fmt: skip
         pred = quantize_8bit(rgb)[None]
         gt = quantize_8bit(frame_rgb(f, bg.to(device)))[None]
         row = {
@@ -109,9 +125,16 @@ def evaluate(
             "psnr": float(psnr(pred, gt)[0]),
             "ssim": float(ssim_3dgs(pred, gt)[0]),
             "ssim_kornia": float(ssim_kornia(pred, gt)[0]),
-            "ms_ssim": float(ms_ssim(pred, gt)[0]),
-            "lpips": None if scorer is None else float(scorer(pred, gt)[0]),
+            "ms_ssim": float(ms_ssim(pred, gt)[0]) if min(f.height, f.width) >= 11 else None,
+            "lpips": None,
         }
+        if scorer is not None:
+            try:
+                row["lpips"] = float(scorer(pred, gt)[0])
+            except Exception as err:  # a damaged backbone or package: the other scores stand
+                scorer, note = None, f"LPIPS failed on {split} view {i}: {type(err).__name__}: {err}"
+                for done in per_view:
+                    done["lpips"] = None
         per_view.append(row)
         if out_dir is not None:
             _save_png(pred[0], Path(out_dir) / f"{split}_{i:03d}.png")
@@ -131,11 +154,24 @@ def evaluate(
     return result
 
 
+def _lpips_scorer(net: str | None, device: torch.device) -> tuple[LpipsScorer | None, str]:
+    """The LPIPS scorer, or ``None`` and why: not requested, not available offline, or failing to load."""
+    if net is None:
+        return None, "LPIPS not requested"
+    ok, note = lpips_status(net)
+    if not ok:
+        return None, note
+    try:
+        return LpipsScorer(net, device), ""
+    except Exception as err:  # e.g. a failing `import lpips` or damaged weights
+        return None, f"LPIPS could not be loaded: {type(err).__name__}: {err}"
+
+
 def _save_png(rgb: torch.Tensor, path: Path) -> None:
     from PIL import Image
 
     path.parent.mkdir(parents=True, exist_ok=True)
-    Image.fromarray((rgb.detach().cpu().numpy() * 255.0).round().astype(np.uint8)).save(path)
+    Image.fromarray((rgb.detach().nan_to_num(0.0).cpu().numpy() * 255.0).round().astype(np.uint8)).save(path)
 
 
 RESULT_COLUMNS: tuple[tuple[str, str, str], ...] = (
@@ -155,7 +191,7 @@ RESULT_COLUMNS: tuple[tuple[str, str, str], ...] = (
 
 
 def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[tuple[str, str, str]] = RESULT_COLUMNS) -> str:
-    """A markdown table of result rows (missing values shown as ``n/a``).
+    """A markdown table of result rows (missing values shown as ``n/a``, non-finite ones as ``inf`` / ``nan``).
 
     Args:
         rows: results, one mapping per row.
@@ -173,11 +209,29 @@ def markdown_table(rows: Sequence[Mapping[str, Any]], columns: Sequence[tuple[st
     return "\n".join(lines) + "\n"
 
 
+def strict_json(value: Any, indent: int | None = 2) -> str:
+    """``json.dumps`` that stays strict JSON (RFC 8259): non-finite floats (a bit-exact view's PSNR) become null."""
+
+    def finite(v: Any) -> Any:
+        if isinstance(v, float) and not math.isfinite(v):
+            return None
+        if isinstance(v, Mapping):
+            return {k: finite(x) for k, x in v.items()}
+        if isinstance(v, (list, tuple)):
+            return [finite(x) for x in v]
+        return v
+
+    return json.dumps(finite(value), indent=indent, allow_nan=False)
+
+
 def write_report(result: Mapping[str, Any], out_dir: Path, name: str = "metrics") -> tuple[Path, Path]:
-    """Write ``{name}.json`` and ``{name}.md`` (a one-row table) into ``out_dir``."""
+    """Write ``{name}.json`` and ``{name}.md`` (a one-row table) into ``out_dir``.
+
+    The JSON is strict (:func:`strict_json`: non-finite scores as null); the table shows them as ``inf`` / ``nan``.
+    """
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
     json_path, md_path = out_dir / f"{name}.json", out_dir / f"{name}.md"
-    json_path.write_text(json.dumps(result, indent=2))
+    json_path.write_text(strict_json(result))
     md_path.write_text(markdown_table([result]))
     return json_path, md_path

@@ -11,6 +11,7 @@ from typing import Any
 import torch
 
 from kgs4d import __version__
+from kgs4d.export.ply import check_gaussian_shapes
 from kgs4d.train.checkpoint import CHECKPOINT_FORMAT, CheckpointError, atomic_save, load_checked
 from kgs4d.train.config import FIELD_PRECISIONS, TrainConfig, config_from_dict, config_to_dict
 from kgs4d.train.model import SPLAT_KEYS, DynamicGaussians
@@ -117,7 +118,7 @@ def read_model(path: Path, field_factory: FieldFactory | None = None, device: to
         if field is not None:
             _load_field(field, payload)
         data = dict(payload.get("data") or {})
-    except (KeyError, TypeError, ValueError, RuntimeError) as err:
+    except (KeyError, IndexError, AttributeError, TypeError, ValueError, RuntimeError) as err:
         raise CheckpointError(f"{path}: model file is damaged or does not match its field ({err})") from err
     return ModelFile(model.to(device), config, bounds, data)
 
@@ -129,16 +130,7 @@ def _check_splats(splats: Mapping[str, Any], sh_degree: int) -> None:
     for key, value in splats.items():
         if not isinstance(value, torch.Tensor):
             raise TypeError(f"splats[{key!r}] is a {type(value).__name__}, not a tensor")
-    shapes = {key: tuple(value.shape) for key, value in splats.items()}
-    rows = {key: shape[0] if shape else None for key, shape in shapes.items()}
-    if len(set(rows.values())) > 1:
-        raise ValueError("the Gaussians' tensors disagree in N: " + ", ".join(f"{k} {n}" for k, n in rows.items()))
-    k = (sh_degree + 1) ** 2 - 1
-    trailing = {"means": (3,), "quats": (4,), "scales": (3,), "opacities": (), "sh0": (1, 3), "shN": (k, 3)}
-    bad = [f"{key} {shapes[key]}" for key, t in trailing.items() if not shapes[key] or shapes[key][1:] != t]
-    if bad:
-        expected = ", ".join(f"{key} [{', '.join(['N', *map(str, t)])}]" for key, t in trailing.items())
-        raise ValueError(f"Gaussians of wrong shapes: {', '.join(bad)} (expected {expected})")
+    check_gaussian_shapes(splats, (sh_degree + 1) ** 2 - 1)
 
 
 def _load_field(field: Any, payload: dict[str, Any]) -> None:

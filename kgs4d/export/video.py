@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
+import warnings
 from collections.abc import Sequence
 from pathlib import Path
 
@@ -12,7 +13,7 @@ import torch
 
 from kgs4d.data import Frame, Scene
 
-__all__ = ["look_at", "mp4_available", "orbit_frames", "write_gif", "write_mp4", "write_pngs"]
+__all__ = ["gif_frame_ms", "look_at", "mp4_available", "orbit_frames", "write_gif", "write_mp4", "write_pngs"]
 
 
 def look_at(eye: torch.Tensor, target: torch.Tensor, up: torch.Tensor) -> torch.Tensor:
@@ -80,8 +81,14 @@ def orbit_frames(
     return frames
 
 
-def _to_uint8(image: torch.Tensor) -> np.ndarray:
-    return (image.detach().clamp(0, 1).cpu().numpy() * 255.0).round().astype(np.uint8)
+def _to_uint8(image: torch.Tensor, what: str) -> np.ndarray:
+    """8-bit pixels of an image in [0, 1]; NaN pixels are written black, with a warning naming ``what``."""
+    image = image.detach()
+    mask = torch.isnan(image).any(dim=-1, keepdim=True)
+    if bool(mask.any()):
+        warnings.warn(f"{what}: {int(mask.sum())} NaN pixels, written black", stacklevel=3)
+        image = image.masked_fill(mask, 0.0)
+    return (image.clamp(0, 1).cpu().numpy() * 255.0).round().astype(np.uint8)
 
 
 def write_pngs(images: Sequence[torch.Tensor], folder: Path, prefix: str) -> list[Path]:
@@ -93,21 +100,43 @@ def write_pngs(images: Sequence[torch.Tensor], folder: Path, prefix: str) -> lis
     paths = []
     for i, img in enumerate(images):
         path = folder / f"{prefix}_{i:03d}.png"
-        Image.fromarray(_to_uint8(img)).save(path)
+        Image.fromarray(_to_uint8(img, str(path))).save(path)
         paths.append(path)
     return paths
 
 
+def gif_frame_ms(fps: float) -> int:
+    """The frame duration a GIF stores for ``fps``: GIF delays are whole hundredths of a second (at least 2).
+
+    12 fps gives 80 ms (12.5 fps), 24 fps 40 ms (25 fps); browsers slow delays under 20 ms, so 50 fps is the most.
+    """
+    if not fps > 0:
+        raise ValueError(f"fps must be positive, got {fps}")
+    return 10 * max(2, round(100.0 / fps))
+
+
 def write_gif(images: Sequence[torch.Tensor], path: Path, fps: float = 12.0) -> Path:
-    """Write images [H, W, 3] in [0, 1] as a looping animated GIF (Pillow)."""
-    from PIL import Image
+    """Write images [H, W, 3] in [0, 1] as a looping animated GIF (Pillow), one GIF frame per image.
+
+    Identical consecutive images stay separate frames (Pillow's ``save`` would merge them into one). Each frame
+    lasts :func:`gif_frame_ms` of ``fps``; images are reduced to an adaptive 256-colour palette each.
+    """
+    from PIL import GifImagePlugin, Image
 
     if not images:
         raise ValueError("write_gif needs at least one image")
-    frames = [Image.fromarray(_to_uint8(img)) for img in images]
+    ms = gif_frame_ms(fps)
     path = Path(path)
+    frames = [
+        Image.fromarray(_to_uint8(img, f"{path} frame {i}")).convert("P", palette=Image.Palette.ADAPTIVE)
+        for i, img in enumerate(images)
+    ]
+    header, _ = GifImagePlugin.getheader(frames[0], info={"loop": 0, "duration": ms})
+    chunks = list(header)
+    for i, frame in enumerate(frames):  # each frame after the first has its own palette
+        chunks += GifImagePlugin.getdata(frame, duration=ms, include_color_table=i > 0)
     path.parent.mkdir(parents=True, exist_ok=True)
-    frames[0].save(path, save_all=True, append_images=frames[1:], duration=int(1000 / fps), loop=0)
+    path.write_bytes(b"".join(chunks) + b";")  # ";": the GIF trailer
     return path
 
 
@@ -117,7 +146,11 @@ def mp4_available() -> bool:
 
 
 def write_mp4(images: Sequence[torch.Tensor], path: Path, fps: float = 24.0) -> Path:
-    """Write images as an MP4 (needs ``imageio-ffmpeg``; see :func:`mp4_available`)."""
+    """Write images as an H.264 MP4 (needs ``imageio-ffmpeg``; see :func:`mp4_available`).
+
+    H.264 in yuv420p needs even sizes: an odd height or width gets one more row or column, a copy of the last one
+    (padded, not rescaled).
+    """
     if not mp4_available():
         raise RuntimeError("MP4 output needs the optional package imageio-ffmpeg; write a GIF instead")
     import imageio.v2 as imageio
@@ -126,7 +159,11 @@ def write_mp4(images: Sequence[torch.Tensor], path: Path, fps: float = 24.0) -> 
     path.parent.mkdir(parents=True, exist_ok=True)
     if not images:
         raise ValueError("write_mp4 needs at least one image")
-    # H.264 in yuv420p needs even sizes; a block of 2 (not imageio's 16) keeps 200x200 frames unscaled.
-    frames = [_to_uint8(img) for img in images]
+    frames = []
+    for i, img in enumerate(images):
+        pixels = _to_uint8(img, f"{path} frame {i}")
+        h, w = pixels.shape[:2]
+        frames.append(np.pad(pixels, ((0, h % 2), (0, w % 2), (0, 0)), mode="edge"))
+    # even sizes already, so imageio's macro block of 2 (not its default 16) never rescales
     imageio.mimwrite(path, frames, fps=fps, macro_block_size=2)  # type: ignore[arg-type]
     return path

@@ -3,7 +3,6 @@
 from __future__ import annotations
 
 import dataclasses
-import json
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
@@ -14,7 +13,7 @@ import torch
 
 from kgs4d.data import BuiltinSceneConfig, Scene, background_color, load_scene, make_builtin_scene
 from kgs4d.eval.chart import quality_time_chart
-from kgs4d.eval.runner import evaluate, markdown_table, render_frames, write_report
+from kgs4d.eval.runner import evaluate, markdown_table, render_frames, strict_json, write_report
 from kgs4d.export.model_file import save_model
 from kgs4d.export.video import orbit_frames, write_gif
 from kgs4d.strategy import DefaultStrategy
@@ -146,11 +145,11 @@ def run_demo(
         rows.append(row)
         curves[method] = curve
     (out / "metrics.md").write_text(markdown_table(rows))
-    (out / "metrics.json").write_text(json.dumps(rows, indent=2))
+    (out / "metrics.json").write_text(strict_json(rows))
     quality_time_chart(curves, out / "quality_vs_time.png")
     wall = time.perf_counter() - start
     summary = {"rows": rows, "curves": curves, "wall_time_s": wall}
-    (out / "demo.json").write_text(json.dumps(summary, indent=2))
+    (out / "demo.json").write_text(strict_json(summary))
     _say(stream, f"demo done in {wall:.0f} s: {out / 'metrics.md'}\n" + markdown_table(rows))
     return summary
 

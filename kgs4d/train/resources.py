@@ -1,4 +1,4 @@
-"""Resource accounting of a run: peak memory of the process and of the accelerator, and the machine it ran on."""
+"""Resource accounting of a run: peak memory of the run and of the accelerator, and the machine it ran on."""
 
 from __future__ import annotations
 
@@ -10,29 +10,69 @@ from pathlib import Path
 
 import torch
 
-__all__ = ["MATMUL_FLAGS", "machine_info", "peak_memory", "slow_bfloat16_reason"]
+__all__ = ["MATMUL_FLAGS", "machine_info", "peak_memory", "reset_peak_memory", "slow_bfloat16_reason"]
 
 MATMUL_FLAGS = ("avx2", "fma", "avx512f", "avx512_bf16", "amx_tile", "amx_bf16")
 """CPU flags that set the speed of float32 and bfloat16 matrix products (bfloat16 is fast only with AMX)."""
 
 _CPUINFO = Path("/proc/cpuinfo")
+_CLEAR_REFS = Path("/proc/self/clear_refs")
+_STATUS = Path("/proc/self/status")
+_rss_was_reset = False
 
 
-def peak_memory(device: torch.device) -> dict[str, float | None]:
-    """Peak resident memory of this process, and peak allocated memory of a CUDA device, in MB.
+def reset_peak_memory(device: torch.device) -> None:
+    """Start a run's peak memory: reset the CUDA peak statistics and, on Linux, the process's peak RSS (VmHWM).
+
+    Several runs in one process (``kgs4d demo``) then each report their own peak. Where VmHWM cannot be reset
+    (not Linux, no permission), :func:`peak_memory` falls back to ``ru_maxrss``, the whole process's peak.
+
+    Args:
+        device: the training device.
+    """
+    global _rss_was_reset
+    if device.type == "cuda" and torch.cuda.is_available():
+        torch.cuda.reset_peak_memory_stats(device)
+    try:
+        _CLEAR_REFS.write_text("5")  # 5: reset the peak resident set size (Linux >= 4.0)
+        _rss_was_reset = _vmhwm_mb() is not None
+    except OSError:
+        _rss_was_reset = False
+
+
+def _vmhwm_mb() -> float | None:
+    """VmHWM (peak RSS since the last reset) from /proc/self/status, in MiB; None where it cannot be read."""
+    try:
+        text = _STATUS.read_text()
+    except OSError:
+        return None
+    for line in text.splitlines():
+        if line.startswith("VmHWM:"):
+            return float(line.split()[1]) / 1024.0  # kB
+    return None
+
+
+def peak_memory(device: torch.device) -> dict[str, float | str | None]:
+    """Peak resident memory since :func:`reset_peak_memory`, and peak allocated memory of a CUDA device, in MiB.
 
     Args:
         device: the training device.
 
     Returns:
-        ``{"peak_rss_mb": ..., "cuda_max_allocated_mb": ... or None}``.
+        ``{"peak_rss_mb": ..., "peak_rss_source": ..., "cuda_max_allocated_mb": ... or None}``; the source is
+        ``"VmHWM"`` (Linux, since the last reset) or ``"ru_maxrss"`` (the process's peak, which can include an
+        earlier run in the same process).
     """
-    rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
-    rss_mb = rss / (1024.0 * 1024.0) if sys.platform == "darwin" else rss / 1024.0
+    rss_mb = _vmhwm_mb() if _rss_was_reset else None
+    source = "VmHWM"
+    if rss_mb is None:
+        rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+        rss_mb = rss / (1024.0 * 1024.0) if sys.platform == "darwin" else rss / 1024.0
+        source = "ru_maxrss"
     cuda = None
     if device.type == "cuda" and torch.cuda.is_available():
         cuda = torch.cuda.max_memory_allocated(device) / (1024.0 * 1024.0)
-    return {"peak_rss_mb": rss_mb, "cuda_max_allocated_mb": cuda}
+    return {"peak_rss_mb": rss_mb, "peak_rss_source": source, "cuda_max_allocated_mb": cuda}
 
 
 def machine_info(device: torch.device | None = None, cpuinfo: Path = _CPUINFO) -> dict[str, object]:

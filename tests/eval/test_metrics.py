@@ -98,34 +98,94 @@ def test_quantize_8bit():
     assert q[2].item() == pytest.approx(128 / 255)
 
 
-def _ref_ms_ssim(a: torch.Tensor, b: torch.Tensor, levels: int) -> torch.Tensor:
-    w = torch.tensor([0.0448, 0.2856, 0.3001, 0.2363, 0.1333][:levels], dtype=torch.float64)
-    w = w / w.sum()
-    x, y = a.permute(0, 3, 1, 2), b.permute(0, 3, 1, 2)
-    c = x.shape[1]
-    win = _ref_window().to(x).expand(c, 1, 11, 11)
-    out = torch.ones(x.shape[0], dtype=torch.float64)
-    for i in range(levels):
-        mu1, mu2 = F.conv2d(x, win, padding=5, groups=c), F.conv2d(y, win, padding=5, groups=c)
-        s1 = F.conv2d(x * x, win, padding=5, groups=c) - mu1**2
-        s2 = F.conv2d(y * y, win, padding=5, groups=c) - mu2**2
-        s12 = F.conv2d(x * y, win, padding=5, groups=c) - mu1 * mu2
-        cs = (2 * s12 + 0.03**2) / (s1 + s2 + 0.03**2)
-        if i == levels - 1:
-            term = (_ref_ssim_map(x, y)).mean(dim=(1, 2, 3))
-        else:
-            term = cs.mean(dim=(1, 2, 3))
-        out = out * term.clamp_min(0) ** w[i]
-        x, y = F.avg_pool2d(x, 2), F.avg_pool2d(y, 2)
-    return out
+def _ref_ms_ssim(a: torch.Tensor, b: torch.Tensor, levels: int = 5) -> torch.Tensor:
+    """pytorch-msssim's ms_ssim written out in float64: per image and channel, valid 2D convolution (padding 0),
+    2x2 average pooling padded by [h % 2, w % 2], product over scales, then the mean over channels. Fewer than five
+    levels (kgs4d's fallback) renormalise the weights."""
+    weights = torch.tensor([0.0448, 0.2856, 0.3001, 0.2363, 0.1333][:levels], dtype=torch.float64)
+    if levels < 5:
+        weights = weights / weights.sum()
+    win = _ref_window()[None, None]
+    c1, c2 = 0.01**2, 0.03**2
+    out = []
+    for n in range(a.shape[0]):
+        channels = []
+        for c in range(a.shape[-1]):
+            x, y = a[n, :, :, c][None, None].double(), b[n, :, :, c][None, None].double()
+            value = torch.tensor(1.0, dtype=torch.float64)
+            for level in range(levels):
+                if level > 0:
+                    pad = (x.shape[-2] % 2, x.shape[-1] % 2)
+                    x, y = F.avg_pool2d(x, 2, padding=pad), F.avg_pool2d(y, 2, padding=pad)
+                mu1, mu2 = F.conv2d(x, win, padding=0), F.conv2d(y, win, padding=0)
+                s1 = F.conv2d(x * x, win, padding=0) - mu1**2
+                s2 = F.conv2d(y * y, win, padding=0) - mu2**2
+                s12 = F.conv2d(x * y, win, padding=0) - mu1 * mu2
+                cs = (2 * s12 + c2) / (s1 + s2 + c2)
+                if level == levels - 1:
+                    cs = cs * (2 * mu1 * mu2 + c1) / (mu1**2 + mu2**2 + c1)
+                value = value * torch.relu(cs.mean()) ** weights[level]
+            channels.append(value)
+        out.append(torch.stack(channels).mean())
+    return torch.stack(out)
 
 
-def test_ms_ssim_matches_reference_and_orders_quality():
-    a, b = _pair((2, 48, 48, 3))
-    torch.testing.assert_close(ms_ssim(a, b), _ref_ms_ssim(a, b, levels=3))
+def _red_noise_pair(shape, seed=0):
+    """A pair whose error is mostly in red: pooling the channels before the product would dilute it."""
+    a, b = _pair(shape, seed)
+    g = torch.Generator().manual_seed(seed + 1)
+    b[..., 0] = (b[..., 0] + 0.3 * torch.randn(shape[:-1], generator=g, dtype=torch.float64)).clamp(0, 1)
+    return a, b
+
+
+@pytest.mark.parametrize(("shape", "levels"), [((2, 176, 176, 3), 5), ((1, 161, 189, 3), 5), ((1, 95, 67, 3), 3)])
+def test_ms_ssim_matches_the_pytorch_msssim_definition(shape, levels):
+    """5 scales from a smaller side of 161 px (pytorch-msssim's > 160), odd sizes padded; a small image falls back."""
+    a, b = _red_noise_pair(shape)
+    torch.testing.assert_close(ms_ssim(a, b), _ref_ms_ssim(a, b, levels), rtol=1e-10, atol=1e-12)
     assert ms_ssim(a, a)[0].item() == pytest.approx(1.0, abs=1e-9)
+
+
+def test_ms_ssim_falls_back_to_fewer_scales_on_small_images():
+    a, b = _pair((2, 48, 48, 3))
+    torch.testing.assert_close(ms_ssim(a, b), _ref_ms_ssim(a, b, levels=3), rtol=1e-10, atol=1e-12)
     worse = (a + 0.3 * torch.randn_like(a)).clamp(0, 1)
     assert torch.all(ms_ssim(a, worse) < ms_ssim(a, b))
+    torch.testing.assert_close(ms_ssim(a[:, :11, :11], b[:, :11, :11]), _ref_ms_ssim(a[:, :11, :11], b[:, :11, :11], 1))
+    with pytest.raises(ValueError, match="at least 11 px"):
+        ms_ssim(a[:, :10], b[:, :10])
+
+
+def test_psnr_of_identical_images_is_inf():
+    a, _ = _pair((1, 8, 8, 3))
+    assert psnr(a, a).item() == math.inf
+
+
+@pytest.mark.parametrize("metric", [psnr, ssim_3dgs, ssim_kornia, ms_ssim])
+def test_metrics_refuse_integer_and_out_of_range_images(metric):
+    a, b = _pair((1, 16, 16, 3))
+    with pytest.raises(TypeError, match=r"image must be floating point in \[0, 1\], got torch.uint8"):
+        metric((a * 255).to(torch.uint8), (b * 255).to(torch.uint8))
+    with pytest.raises(ValueError, match=r"target values must lie in \[0, 1\], got \[0, 2\d\d"):
+        metric(a, b * 255)
+    nan = a.clone()
+    nan[0, 0, 0, 0] = math.nan
+    assert torch.isnan(metric(nan, b)).all()  # NaN is scored (evaluate warns), not an input error
+
+
+def test_metrics_do_not_range_check_a_training_loss_on_raw_renders():
+    a, b = _pair((1, 16, 16, 3))
+    render = (a * 1.2).requires_grad_(True)  # colours may exceed 1 before clamping
+    ssim_3dgs(render, b).sum().backward()
+    assert render.grad is not None
+
+
+def test_quantize_8bit_keeps_the_dtype():
+    image = torch.tensor([0, 7, 128, 255], dtype=torch.uint8)
+    assert torch.equal(quantize_8bit(image), image)  # already 8-bit: unchanged, still uint8
+    assert quantize_8bit(torch.rand(4, dtype=torch.float64)).dtype == torch.float64
+    with pytest.raises(TypeError, match="floating-point colours"):
+        quantize_8bit(torch.zeros(4, dtype=torch.int64))
 
 
 def test_shape_mismatch_is_a_clear_error():

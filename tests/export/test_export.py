@@ -2,6 +2,7 @@ from __future__ import annotations
 
 import dataclasses
 
+import numpy as np
 import pytest
 import torch
 
@@ -79,6 +80,90 @@ def test_ply_reader_errors(tmp_path):
     (tmp_path / "cut.ply").write_bytes(path.read_bytes()[:-10])
     with pytest.raises(ValueError, match="truncated"):
         read_gaussian_ply(tmp_path / "cut.ply")
+
+
+def test_ply_writer_refuses_wrong_shapes_and_writes_nothing(tmp_path):
+    good = _splats(n=4, degree=3)
+    for change, says in (
+        ({"shN": good["shN"].transpose(1, 2)}, r"shN has shape \(4, 3, 15\); expected \[N, K, 3\] with K \+ 1"),
+        ({"shN": torch.zeros(4, 5, 3)}, r"shN has shape \(4, 5, 3\)"),
+        ({"opacities": torch.zeros(3)}, "disagree in N: means 4, quats 4, scales 4, opacities 3"),
+        ({"quats": torch.zeros(4, 3)}, r"wrong shapes: quats \(4, 3\) \(expected means \[N, 3\], quats \[N, 4\]"),
+    ):  # fmt: skip
+        with pytest.raises(ValueError, match=rf"g.ply: not written, .*{says}"):
+            write_gaussian_ply({**good, **change}, tmp_path / "g.ply")
+    with pytest.raises(ValueError, match=r"lack \['sh0'\]"):
+        write_gaussian_ply({k: v for k, v in good.items() if k != "sh0"}, tmp_path / "g.ply")
+    assert not (tmp_path / "g.ply").exists()
+
+
+def test_ply_writer_refuses_non_finite_gaussians_with_their_count(tmp_path):
+    splats = _splats(n=4)
+    splats["means"][1, 0] = float("nan")
+    splats["scales"][1] = float("inf")
+    splats["scales"][3, 2] = float("inf")
+    with pytest.raises(
+        ValueError, match=r"not written, 2 of 4 Gaussians have NaN or infinite values \(means 1, scales 2\)"
+    ):
+        write_gaussian_ply(splats, tmp_path / "nan.ply")
+    assert not (tmp_path / "nan.ply").exists()
+
+
+def _ply(path, names, rows, types=None, fmt="binary_little_endian", newline="\n", count=None, dtype="<f4"):
+    header = [
+        "ply",
+        f"format {fmt} 1.0",
+        "comment another exporter",
+        f"element vertex {len(rows) if count is None else count}",
+    ]
+    header += [f"property {(types or {}).get(name, 'float')} {name}" for name in names] + ["end_header"]
+    body = np.ascontiguousarray(rows, dtype=dtype).tobytes() if isinstance(dtype, str) else rows.tobytes()
+    path.write_bytes((newline.join(header) + newline).encode() + body)
+    return path
+
+
+def test_ply_reader_reads_what_3dgs_load_ply_reads(tmp_path):
+    """3D-GS finds properties by name: any order, float32 / double, no normals, extra properties, fewer SH."""
+    splats = _splats(n=3, degree=1)
+    names = gaussian_ply_properties(3)
+    written = write_gaussian_ply(splats, tmp_path / "ref.ply").read_bytes().split(b"end_header\n")[1]
+    table = np.frombuffer(written, "<f4").reshape(3, len(names))
+    order = names[::-1]
+    reordered = table[:, [names.index(x) for x in order]]
+    no_normals = [x for x in names if x not in ("nx", "ny", "nz")]
+    extra = np.concatenate([table, np.full((3, 1), 7.0, "<f4")], axis=1)
+    mixed = np.zeros(3, dtype=[*((x, "<f8") for x in names), ("red", "u1")])
+    for j, x in enumerate(names):
+        mixed[x] = table[:, j]
+    for label, path in (
+        ("crlf", _ply(tmp_path / "crlf.ply", names, table, newline="\r\n")),
+        ("float32", _ply(tmp_path / "f32.ply", names, table, types=dict.fromkeys(names, "float32"))),
+        ("order", _ply(tmp_path / "order.ply", order, reordered)),
+        ("no normals", _ply(tmp_path / "nonormals.ply", no_normals, table[:, [names.index(x) for x in no_normals]])),
+        ("extra", _ply(tmp_path / "extra.ply", [*names, "confidence"], extra)),
+        ("double + uchar", _ply(tmp_path / "mixed.ply", [*names, "red"], mixed,
+                                types={**dict.fromkeys(names, "double"), "red": "uchar"}, dtype=None)),
+        ("big endian", _ply(tmp_path / "be.ply", names, table, fmt="binary_big_endian", dtype=">f4")),
+    ):  # fmt: skip
+        back = read_gaussian_ply(path)
+        for k, v in splats.items():
+            torch.testing.assert_close(back[k], v, rtol=0, atol=0, msg=f"{label}: {k}")
+
+
+def test_ply_reader_errors_name_the_problem(tmp_path):
+    names = gaussian_ply_properties(3)
+    table = np.zeros((3, len(names)), "<f4")
+    for path, says in (
+        (_ply(tmp_path / "few.ply", names, table, count=2), r"longer than its header says, .* \(element vertex 2 of"),
+        (_ply(tmp_path / "many.ply", names, table, count=4), r"truncated, .*element vertex 4"),
+        (_ply(tmp_path / "ascii.ply", names, table, fmt="ascii"), "only binary PLY is supported, not format 'ascii'"),
+        (_ply(tmp_path / "noop.ply", [x for x in names if x != "opacity"], table[:, 1:]), r".*lacks .*\['opacity'\]"),
+        (_ply(tmp_path / "int.ply", names, table, types={"x": "int"}), r".*must be float or double, not \['x'\]"),
+        (_ply(tmp_path / "sh.ply", [*names[:9], *(f"f_rest_{i}" for i in range(6)), *names[-8:]], table[:, :23]),
+         "6 f_rest values do not make a full SH degree"),
+    ):  # fmt: skip
+        with pytest.raises(ValueError, match=rf"{path.name}: {says}"):
+            read_gaussian_ply(path)
 
 
 def test_model_file_round_trip_renders_the_same(tmp_path, tiny_scene, tiny_config, injected):
@@ -161,6 +246,8 @@ def test_damaged_model_files_are_errors_that_name_the_file(tmp_path, tiny_scene,
          rf"tensors disagree in N: means 10, quats {n}"),
         ("means2d", {"splats": {**payload["splats"], "means": torch.zeros(n, 2)}}, rf"wrong shapes: means \({n}, 2\) "),
         ("shN", {"splats": {**payload["splats"], "shN": torch.zeros(n, 8, 3)}}, r"shN \(\d+, 8, 3\).*shN \[N, 3, 3\]"),
+        ("bounds", {"bounds": payload["bounds"][:1]}, "list index out of range"),
+        ("overrides", {"field_overrides": None}, "'NoneType' object has no attribute 'items'"),
     ):  # fmt: skip
         atomic_save({**payload, **change}, tmp_path / f"{name}.kgs4d")
         with pytest.raises(CheckpointError, match=rf"{name}.kgs4d: model file is damaged.*{says}"):

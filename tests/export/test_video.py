@@ -78,3 +78,44 @@ def test_mp4_round_trip(tmp_path):
     assert len(frames) == 3 and frames[0].shape == (32, 48, 3)
     means = [float(f.mean()) / 255 for f in frames]
     assert np.allclose(means, [0.1, 0.5, 0.9], atol=0.02)  # lossy codec, flat frames survive it
+
+
+def test_gif_keeps_identical_frames_and_states_its_frame_duration(tmp_path):
+    a, b = _images(2, size=(8, 10))
+    gif = Image.open(write_gif([a, a, a, b], tmp_path / "still.gif", fps=12))
+    assert gif.n_frames == 4  # Pillow's save would merge the three identical frames into one
+    durations = []
+    for i in range(4):
+        gif.seek(i)
+        durations.append(gif.info["duration"])
+        expected = Image.fromarray((([a, a, a, b][i]).numpy() * 255).round().astype(np.uint8))
+        expected = np.asarray(expected.convert("P", palette=Image.Palette.ADAPTIVE).convert("RGB"))
+        assert np.array_equal(np.asarray(gif.convert("RGB")), expected)
+    assert durations == [80] * 4
+    assert [video.gif_frame_ms(f) for f in (12, 24, 10, 100)] == [80, 40, 100, 20]
+    with pytest.raises(ValueError, match="fps must be positive"):
+        video.gif_frame_ms(0)
+
+
+def test_nan_pixels_are_written_black_with_a_warning(tmp_path):
+    img = torch.rand(4, 4, 3)
+    img[1, 2, 0] = float("nan")
+    with pytest.warns(UserWarning, match=r"nan.gif frame 1: 1 NaN pixels, written black"):
+        write_gif([torch.rand(4, 4, 3), img], tmp_path / "nan.gif")
+    with pytest.warns(UserWarning, match=r"v_000.png: 1 NaN pixels"):
+        (png,) = write_pngs([img], tmp_path, "v")
+    assert np.asarray(Image.open(png))[1, 2].tolist() == [0, 0, 0]
+
+
+def test_mp4_pads_odd_sizes_instead_of_rescaling(tmp_path, monkeypatch):
+    imageio = pytest.importorskip("imageio.v2")
+    pytest.importorskip("imageio_ffmpeg")
+    img = torch.rand(25, 31, 3)
+    seen = []
+    real = imageio.mimwrite
+    monkeypatch.setattr(imageio, "mimwrite", lambda path, frames, **kw: seen.append(frames) or real(path, frames, **kw))
+    path = write_mp4([img, img], tmp_path / "odd.mp4", fps=10)
+    pixels = (img.numpy() * 255).round().astype(np.uint8)
+    assert seen[0][0].shape == (26, 32, 3) and np.array_equal(seen[0][0][:25, :31], pixels)
+    assert np.array_equal(seen[0][0][25, :31], pixels[24]) and np.array_equal(seen[0][0][:25, 31], pixels[:, 30])
+    assert [f.shape for f in imageio.mimread(path)] == [(26, 32, 3)] * 2

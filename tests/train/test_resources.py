@@ -56,3 +56,39 @@ def test_trainer_warns_when_bfloat16_would_be_emulated(monkeypatch, tiny_scene, 
     with warnings.catch_warnings():
         warnings.simplefilter("error")
         Trainer(tiny_scene, tiny_config, None, **injected)  # float32: no warning
+
+
+def _touch_mb(mb: int) -> None:
+    """Make the process's RSS reach ``mb`` MiB more than now for a moment (a freed buffer goes back to the OS)."""
+    import numpy as np
+
+    buffer = np.ones(mb * 2**20 // 8)
+    del buffer
+
+
+def test_each_run_reports_its_own_peak_rss_not_an_earlier_runs(tiny_scene, tiny_config, injected):
+    from kgs4d.train import resources
+
+    resources.reset_peak_memory(torch.device("cpu"))
+    if resources.peak_memory(torch.device("cpu"))["peak_rss_source"] != "VmHWM":
+        pytest.skip("VmHWM cannot be reset here (not Linux or no permission)")
+    before = resources.peak_memory(torch.device("cpu"))["peak_rss_mb"]
+    _touch_mb(300)  # an earlier "run" in this process
+    assert resources.peak_memory(torch.device("cpu"))["peak_rss_mb"] > before + 250
+    trainer = Trainer(tiny_scene, dataclasses.replace(tiny_config, iterations=1, coarse_iterations=0), **injected)
+    summary = trainer.train()
+    assert summary["peak_rss_source"] == "VmHWM" and summary["peak_rss_mb"] < before + 150
+
+
+def test_peak_memory_falls_back_to_ru_maxrss_and_resets_cuda_peaks(monkeypatch, tmp_path):
+    from kgs4d.train import resources
+
+    monkeypatch.setattr(resources, "_CLEAR_REFS", tmp_path / "no" / "clear_refs")
+    resources.reset_peak_memory(torch.device("cpu"))
+    peak = resources.peak_memory(torch.device("cpu"))
+    assert peak["peak_rss_source"] == "ru_maxrss" and peak["peak_rss_mb"] > 0 and peak["cuda_max_allocated_mb"] is None
+    calls = []
+    monkeypatch.setattr(torch.cuda, "is_available", lambda: True)
+    monkeypatch.setattr(torch.cuda, "reset_peak_memory_stats", calls.append)
+    resources.reset_peak_memory(torch.device("cuda", 0))
+    assert calls == [torch.device("cuda", 0)]
