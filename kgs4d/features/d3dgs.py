@@ -56,11 +56,12 @@ class D3DGSConfig:
 class D3DGSField(DeformationField):
     """D3DGS: ``h = MLP([PE(x); time_net(PE(t))])``, heads for dx (3), dq (4, added to q) and ds (3, added to log s).
 
-    Positions enter unnormalised, as in D3DGS. The heads are zero-initialised, so the field starts as the identity.
+    Positions enter unnormalised and detached, as in D3DGS (``deform.step(gaussians.get_xyz.detach(), t)``): the
+    means get their gradient through ``x + dx`` only. The heads are zero-initialised, so the field starts as the
+    identity.
 
     Args:
         config: the architecture.
-
     """
 
     def __init__(self, config: D3DGSConfig = D3DGSConfig()) -> None:
@@ -87,7 +88,7 @@ class D3DGSField(DeformationField):
         self, means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, t: torch.Tensor
     ) -> DeformedGaussians:
         check_deform_inputs(self, means, quats, scales, t)
-        x = torch.cat([self.encode_x(means), self.time_net(self.encode_t(t))], dim=-1)
+        x = torch.cat([self.encode_x(means.detach()), self.time_net(self.encode_t(t))], dim=-1)  # D3DGS detaches x
         h = x
         for i, layer in enumerate(self.trunk):
             h = torch.relu(layer(h))

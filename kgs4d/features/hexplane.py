@@ -164,7 +164,6 @@ class HexPlaneEncoder(nn.Module):
 
     Args:
         config: the planes' sizes, initialisation and regulariser weights.
-
     """
 
     def __init__(self, config: HexPlaneConfig = HexPlaneConfig()) -> None:

@@ -24,8 +24,9 @@ class HexPlaneFieldConfig:
         hexplane: the encoder.
         net_width: width of the feature MLP and of the heads (4D-GS ``net_width`` 64).
         defor_depth: linear layers of the feature MLP (4D-GS ``defor_depth``; 0 and 1 both give one layer there).
-        init: ``"torch"`` (PyTorch's default, as in 4D-GS) or ``"kaiming"`` (He weights, zero biases) for every
-            linear layer.
+        init: ``"xavier"`` (Xavier-uniform weights, default biases: 4D-GS's ``initialize_weights``), ``"torch"``
+            (PyTorch's default, which kgs4d used here until December 18, 2026: docs/results.md) or ``"kaiming"``
+            (He weights, zero biases) for every linear layer; the heads' last layers are zero in each case.
 
     Raises:
         ValueError: an option out of its range, when the config is made (the message names each one).
@@ -34,7 +35,7 @@ class HexPlaneFieldConfig:
     hexplane: HexPlaneConfig = field(default_factory=HexPlaneConfig)
     net_width: int = 64
     defor_depth: int = 1
-    init: str = "torch"
+    init: str = "xavier"
 
     def __post_init__(self) -> None:
         problems = positive_problems(self, ("net_width",)) + positive_problems(self, ("defor_depth",), minimum=0)

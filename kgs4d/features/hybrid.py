@@ -112,7 +112,6 @@ class HybridField(DeformationField):
     Args:
         config: the architecture.
         bounds: scene box ``(lower [3], upper [3])`` mapped to [-1, 1]^3, or None for [-1.6, 1.6]^3.
-
     """
 
     def __init__(self, config: HybridConfig = HybridConfig(), bounds: tuple[torch.Tensor, torch.Tensor] | None = None):

@@ -9,7 +9,7 @@ from torch import nn
 
 __all__ = ["LINEAR_INITS", "init_linear_layers", "make_mlp", "zero_init_last"]
 
-LINEAR_INITS = ("kaiming", "torch")
+LINEAR_INITS = ("kaiming", "torch", "xavier")
 """Accepted names of :func:`init_linear_layers`."""
 
 
@@ -59,7 +59,9 @@ def init_linear_layers(module: nn.Module, init: str) -> None:
     ``"torch"`` keeps PyTorch's default (uniform with variance ``1 / (3 fan_in)``): a ReLU layer then shrinks the
     signal's standard deviation by about 0.4, so a stack of eight leaves the output nearly blind to its input.
     ``"kaiming"`` draws He-uniform weights for ReLU (variance ``2 / fan_in``) and zero biases, which keeps the
-    signal's scale through the stack. Zero the heads' last layers afterwards (:func:`zero_init_last`).
+    signal's scale through the stack. ``"xavier"`` draws Xavier-uniform weights (gain 1, variance
+    ``2 / (fan_in + fan_out)``) and keeps PyTorch's default biases, as 4D-GS's ``initialize_weights`` does. Zero
+    the heads' last layers afterwards (:func:`zero_init_last`).
 
     Args:
         module: the module whose linear layers are set.
@@ -73,6 +75,8 @@ def init_linear_layers(module: nn.Module, init: str) -> None:
     if init == "torch":
         return
     for layer in module.modules():
-        if isinstance(layer, nn.Linear):
+        if isinstance(layer, nn.Linear) and init == "xavier":
+            nn.init.xavier_uniform_(layer.weight, gain=1.0)
+        elif isinstance(layer, nn.Linear):
             nn.init.kaiming_uniform_(layer.weight, nonlinearity="relu")
             nn.init.zeros_(layer.bias)

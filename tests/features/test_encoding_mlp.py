@@ -58,3 +58,19 @@ def test_init_linear_layers():
     assert torch.count_nonzero(mlp[1][-1].weight) == 0 and torch.count_nonzero(first.weight) > 0
     with pytest.raises(ValueError, match="init must be one of"):
         init_linear_layers(mlp, "he")
+
+
+def test_xavier_init_is_4dgs_initialize_weights():
+    """4D-GS: ``init.xavier_uniform_(m.weight, gain=1)`` on every Linear; biases keep PyTorch's default."""
+    torch.manual_seed(0)
+    mlp = make_mlp(400, [200], 3)
+    bias = mlp[0].bias.detach().clone()
+    init_linear_layers(mlp, "xavier")
+    assert mlp[0].weight.var().item() == pytest.approx(2 / (400 + 200), rel=0.05)
+    assert torch.equal(mlp[0].bias, bias)
+    from kgs4d.features import make_field
+    from kgs4d.features.hexplane_field import HexPlaneFieldConfig
+
+    assert HexPlaneFieldConfig().init == "xavier"  # the 4D-GS baseline is initialised as 4D-GS
+    layer = make_field("hexplane").feature_out[0]
+    assert layer.weight.var().item() == pytest.approx(2 / (layer.in_features + layer.out_features), rel=0.1)

@@ -163,4 +163,16 @@ def test_kaiming_init_keeps_the_signal_through_the_hybrid_stack():
         spread[init] = make_field("hybrid", init=init).features(points, t)["h"].std(dim=0).mean()
     assert spread["kaiming"] > 10 * spread["torch"]
     with pytest.raises(ValueError, match="init must be one of"):
-        make_field("hexplane", init="xavier")
+        make_field("hexplane", init="glorot")
+
+
+def test_d3dgs_means_get_their_gradient_through_the_translation_only():
+    """D3DGS calls ``deform.step(gaussians.get_xyz.detach(), t)``: no gradient flows into x through the network."""
+    field = small_field("mlp", torch.float64)
+    perturb_(field, 0.5)
+    means, quats, scales, t = random_gaussians(6, torch.float64)
+    means.requires_grad_(True)
+    moved = field.deform(means, quats, scales, t).means
+    assert (moved - means).abs().max() > 1e-3  # the field moves them
+    (grad,) = torch.autograd.grad(moved.sum(), means)
+    torch.testing.assert_close(grad, torch.ones_like(means))
