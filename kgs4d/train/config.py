@@ -75,6 +75,8 @@ class OptimConfig:
         grid: rate of the field's planes (the parameters of its ``HexPlaneEncoder`` modules); ``None`` uses
             ``field``.
         scale_means_lr: multiply the means' rate by the scene scale (3D-GS).
+        scale_field_lr: multiply the field's rates (``field`` and ``grid``) by the scene scale (4D-GS's
+            ``deformation_lr_init * spatial_lr_scale``).
         eps: Adam epsilon.
         field_grad_clip: largest gradient norm of the field's parameters (0 disables clipping).
     """
@@ -88,6 +90,7 @@ class OptimConfig:
     field: LrSchedule = LrSchedule(5e-4, 5e-6)
     grid: LrSchedule | None = None
     scale_means_lr: bool = False
+    scale_field_lr: bool = False
     eps: float = 1e-15
     field_grad_clip: float = 1.0
 

@@ -50,13 +50,19 @@ def field_param_groups(field: DeformationField) -> dict[str, list[nn.Parameter]]
     return groups
 
 
-def make_field_optimizer(field: DeformationField | None, optim: OptimConfig) -> torch.optim.Optimizer | None:
+def _field_schedule(optim: OptimConfig, group: str, scene_scale: float) -> LrSchedule:
+    sched = optim.grid_schedule if group == "grid" else optim.field
+    return sched.with_init(sched.init * scene_scale) if optim.scale_field_lr else sched
+
+
+def make_field_optimizer(
+    field: DeformationField | None, optim: OptimConfig, scene_scale: float = 1.0
+) -> torch.optim.Optimizer | None:
     """Adam over the field with a ``deformation`` and a ``grid`` group, or ``None`` for a field without weights."""
     if field is None or field.num_parameters == 0:
         return None
-    grid = optim.grid_schedule
     groups = [
-        {"params": params, "lr": (grid if name == "grid" else optim.field).at(0.0), "name": name}
+        {"params": params, "lr": _field_schedule(optim, name, scene_scale).at(0.0), "name": name}
         for name, params in field_param_groups(field).items()
         if params
     ]
@@ -84,12 +90,16 @@ def set_learning_rates(
             group["lr"] = lr
     if field_optimizer is not None:
         fine = max(step - coarse_iterations, 0) / max(iterations - coarse_iterations - 1, 1)
-        set_field_learning_rates(field_optimizer, optim, fine)
+        set_field_learning_rates(field_optimizer, optim, fine, scene_scale)
     return splat_optimizers["means"].param_groups[0]["lr"]
 
 
-def set_field_learning_rates(field_optimizer: torch.optim.Optimizer, optim: OptimConfig, fraction: float) -> None:
-    """Set the rates of the field's ``deformation`` and ``grid`` groups at ``fraction`` in [0, 1] of their decay."""
+def set_field_learning_rates(
+    field_optimizer: torch.optim.Optimizer, optim: OptimConfig, fraction: float, scene_scale: float = 1.0
+) -> None:
+    """Set the rates of the field's ``deformation`` and ``grid`` groups at ``fraction`` in [0, 1] of their decay.
+
+    With ``optim.scale_field_lr`` both are multiplied by ``scene_scale``, as 4D-GS does.
+    """
     for group in field_optimizer.param_groups:
-        sched = optim.grid_schedule if group.get("name") == "grid" else optim.field
-        group["lr"] = sched.at(fraction)
+        group["lr"] = _field_schedule(optim, group.get("name", "deformation"), scene_scale).at(fraction)

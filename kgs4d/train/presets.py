@@ -29,6 +29,7 @@ def _gs_optim() -> OptimConfig:
         field=LrSchedule(1.6e-4, 1.6e-5),
         grid=LrSchedule(1.6e-3, 1.6e-5),
         scale_means_lr=True,
+        scale_field_lr=True,
     )
 
 

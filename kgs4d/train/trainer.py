@@ -138,7 +138,7 @@ class Trainer:
 
     def _build_optimizers(self) -> None:
         self.optimizers = make_splat_optimizers(self.model.splats, self.config.optim, self.scene_scale)
-        self.field_optimizer = make_field_optimizer(self.model.field, self.config.optim)
+        self.field_optimizer = make_field_optimizer(self.model.field, self.config.optim, self.scene_scale)
 
     @property
     def checkpoint_path(self) -> Path | None:
@@ -247,21 +247,21 @@ class Trainer:
         """
         stop = self.config.iterations if until is None else min(until, self.config.iterations)
         bar = ProgressBar(self.config.iterations, self.stream)
-        window_t, window_n = time.perf_counter(), 0
+        window_s, window_n = 0.0, 0  # steps and their time since the last log line (as elapsed_s counts them)
         with deferred_interrupt() as interrupt:
             try:
                 while self.step < stop and not interrupt.requested:
                     t0 = time.perf_counter()
                     record = self.train_step()
-                    self.elapsed_s += time.perf_counter() - t0
-                    window_n += 1
+                    step_s = time.perf_counter() - t0
+                    self.elapsed_s += step_s
+                    window_s, window_n = window_s + step_s, window_n + 1
                     if self.step % self.config.log_every == 0 or self.step == stop:
-                        now = time.perf_counter()
                         record.update(
-                            num_gaussians=self.model.num_gaussians, it_s=window_n / max(now - window_t, 1e-9),
+                            num_gaussians=self.model.num_gaussians, it_s=window_n / max(window_s, 1e-9),
                             elapsed_s=self.elapsed_s,
                         )  # fmt: skip
-                        window_t, window_n = now, 0
+                        window_s, window_n = 0.0, 0
                         self._report(bar, record)
                     every = self.config.checkpoint_every
                     if every > 0 and self.step % every == 0 and self.step < stop:
@@ -270,7 +270,7 @@ class Trainer:
                 bar.close()
                 self._log_interrupt()
                 raise
-        if interrupt.requested:
+        if interrupt.requested and self.step < stop:  # a Ctrl-C in the last step lets the run finish
             bar.close()
             self.save_checkpoint()
             self._log_interrupt()

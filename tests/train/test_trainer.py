@@ -151,6 +151,15 @@ def test_ctrl_c_finishes_the_step_then_checkpoints(tmp_path, tiny_scene, tiny_co
         assert torch.equal(a[k], b[k]), k
 
 
+def test_ctrl_c_in_the_last_step_lets_the_run_finish(tmp_path, tiny_scene, tiny_config, injected):
+    n = tiny_config.iterations
+    ctrl_c = _interrupt_at_call(n, lambda: signal.raise_signal(signal.SIGINT))  # during the last step's render
+    trainer = Trainer(tiny_scene, tiny_config, tmp_path, **{**injected, "rasterize_fn": ctrl_c})
+    summary = trainer.train()  # was: KeyboardInterrupt, an "interrupted" run with no steps left
+    assert summary["step"] == n == trainer.checkpoint_step
+    assert [r["event"] for r in trainer.log.read() if "event" in r] == ["done"]
+
+
 def test_an_interrupt_inside_a_step_keeps_the_last_checkpoint(tmp_path, tiny_scene, tiny_config, injected):
     cfg = dataclasses.replace(tiny_config, checkpoint_every=5)
     full = Trainer(tiny_scene, cfg, tmp_path / "full", **injected)
