@@ -192,11 +192,11 @@ def _check_resume_options(args: argparse.Namespace, saved: Any) -> None:
     """
     from kgs4d.train import config_to_dict
     from kgs4d.train.state import RESUME_CHANGES
-    from kgs4d.train.trainer import _with_embedding_count
+    from kgs4d.train.trainer import with_embedding_count
 
     claimed = _train_config(args, base=None if args.preset is not None else saved)
     if "num_gaussians" in saved.field_overrides:  # added by the trainer for per-Gaussian embeddings
-        claimed = _with_embedding_count(claimed, saved.field_overrides["num_gaussians"])
+        claimed = with_embedding_count(claimed, saved.field_overrides["num_gaussians"])
     skip = {*RESUME_CHANGES, *(("coarse_iterations",) if args.coarse_iterations is None else ())}
     differ = [d for d in _differences(config_to_dict(claimed), config_to_dict(saved)) if d[0].split(".")[0] not in skip]
     if differ:

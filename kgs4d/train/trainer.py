@@ -31,7 +31,7 @@ from kgs4d.train.setup import (
     scene_scale,
 )
 
-__all__ = ["Trainer", "frame_batch"]
+__all__ = ["Trainer", "frame_batch", "with_embedding_count"]
 
 
 def frame_batch(frames: list[Frame], device: torch.device) -> tuple[torch.Tensor, torch.Tensor, torch.Tensor]:
@@ -42,7 +42,7 @@ def frame_batch(frames: list[Frame], device: torch.device) -> tuple[torch.Tensor
     return viewmats, Ks, times
 
 
-def _with_embedding_count(config: TrainConfig, n: int) -> TrainConfig:
+def with_embedding_count(config: TrainConfig, n: int) -> TrainConfig:
     """Fields with a per-Gaussian embedding (``f_init="embedding"``) are sized to the initial Gaussians.
 
     Raises:
@@ -113,7 +113,7 @@ class Trainer:
                 scene, config.init_points, config.strategy.max_gaussians, self.generator, config.init_mode
             )
             splats = (init_fn or default_init_fn)(points, config.sh_degree, config.init_opacity)
-            config = _with_embedding_count(config, int(splats["means"].shape[0]))
+            config = with_embedding_count(config, int(splats["means"].shape[0]))
             self.config = config
             field = self.field_factory(config.method, scene.bounds, config.field_overrides)
         field_dtype = FIELD_PRECISIONS[config.field_precision]
