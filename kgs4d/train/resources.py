@@ -19,13 +19,17 @@ _CPUINFO = Path("/proc/cpuinfo")
 _CLEAR_REFS = Path("/proc/self/clear_refs")
 _STATUS = Path("/proc/self/status")
 _rss_was_reset = False
+_RESET_SLACK_MB = 16.0
+"""How far VmHWM may stay above VmRSS right after a reset that worked (other threads allocate meanwhile)."""
 
 
 def reset_peak_memory(device: torch.device) -> None:
     """Start a run's peak memory: reset the CUDA peak statistics and, on Linux, the process's peak RSS (VmHWM).
 
-    Several runs in one process (``kgs4d demo``) then each report their own peak. Where VmHWM cannot be reset
-    (not Linux, no permission), :func:`peak_memory` falls back to ``ru_maxrss``, the whole process's peak.
+    Several runs in one process (``kgs4d demo``) then each report their own peak. The reset is trusted only when,
+    right after it, VmHWM has come down to VmRSS: some kernels and sandboxes accept the write to
+    ``/proc/self/clear_refs`` and do nothing. Where VmHWM cannot be reset, :func:`peak_memory` falls back to
+    ``ru_maxrss``, the whole process's peak.
 
     Args:
         device: the training device.
@@ -35,21 +39,27 @@ def reset_peak_memory(device: torch.device) -> None:
         torch.cuda.reset_peak_memory_stats(device)
     try:
         _CLEAR_REFS.write_text("5")  # 5: reset the peak resident set size (Linux >= 4.0)
-        _rss_was_reset = _vmhwm_mb() is not None
     except OSError:
         _rss_was_reset = False
+        return
+    status = _status_mb()
+    hwm, rss = status.get("VmHWM"), status.get("VmRSS")
+    _rss_was_reset = hwm is not None and rss is not None and hwm - rss <= _RESET_SLACK_MB
 
 
-def _vmhwm_mb() -> float | None:
-    """VmHWM (peak RSS since the last reset) from /proc/self/status, in MiB; None where it cannot be read."""
+def _status_mb() -> dict[str, float]:
+    """The memory fields (``VmHWM``, ``VmRSS``, ...) of /proc/self/status, in MiB; empty where it cannot be read."""
     try:
         text = _STATUS.read_text()
     except OSError:
-        return None
+        return {}
+    fields = {}
     for line in text.splitlines():
-        if line.startswith("VmHWM:"):
-            return float(line.split()[1]) / 1024.0  # kB
-    return None
+        key, _, value = line.partition(":")
+        parts = value.split()
+        if key.startswith("Vm") and len(parts) == 2 and parts[1] == "kB" and parts[0].isdigit():
+            fields[key] = float(parts[0]) / 1024.0
+    return fields
 
 
 def peak_memory(device: torch.device) -> dict[str, float | str | None]:
@@ -63,7 +73,8 @@ def peak_memory(device: torch.device) -> dict[str, float | str | None]:
         ``"VmHWM"`` (Linux, since the last reset) or ``"ru_maxrss"`` (the process's peak, which can include an
         earlier run in the same process).
     """
-    rss_mb = _vmhwm_mb() if _rss_was_reset else None
+    status = _status_mb() if _rss_was_reset else {}
+    rss_mb = max(status["VmHWM"], status.get("VmRSS", 0.0)) if "VmHWM" in status else None
     source = "VmHWM"
     if rss_mb is None:
         rss = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss

@@ -58,26 +58,49 @@ def test_trainer_warns_when_bfloat16_would_be_emulated(monkeypatch, tiny_scene, 
         Trainer(tiny_scene, tiny_config, None, **injected)  # float32: no warning
 
 
-def _touch_mb(mb: int) -> None:
-    """Make the process's RSS reach ``mb`` MiB more than now for a moment (a freed buffer goes back to the OS)."""
-    import numpy as np
+def _memory_readings() -> str:
+    from kgs4d.train import resources
 
-    buffer = np.ones(mb * 2**20 // 8)
-    del buffer
+    status = resources._status_mb()
+    return f"VmHWM {status.get('VmHWM')} MiB, VmRSS {status.get('VmRSS')} MiB"
 
 
 def test_each_run_reports_its_own_peak_rss_not_an_earlier_runs(tiny_scene, tiny_config, injected):
+    import numpy as np
+
     from kgs4d.train import resources
 
     resources.reset_peak_memory(torch.device("cpu"))
     if resources.peak_memory(torch.device("cpu"))["peak_rss_source"] != "VmHWM":
-        pytest.skip("VmHWM cannot be reset here (not Linux or no permission)")
+        pytest.skip(f"VmHWM cannot be reset here (not Linux, no permission, or a no-op): {_memory_readings()}")
     before = resources.peak_memory(torch.device("cpu"))["peak_rss_mb"]
-    _touch_mb(300)  # an earlier "run" in this process
-    assert resources.peak_memory(torch.device("cpu"))["peak_rss_mb"] > before + 250
+    earlier_run = np.ones(300 * 2**20 // 8)  # an earlier "run" in this process, 300 MiB
+    held = _memory_readings()
+    del earlier_run  # a freed buffer this large goes back to the OS
+    peak = resources.peak_memory(torch.device("cpu"))["peak_rss_mb"]
+    assert peak > before + 250, f"before {before} MiB; while held: {held}; freed: {_memory_readings()}"
     trainer = Trainer(tiny_scene, dataclasses.replace(tiny_config, iterations=1, coarse_iterations=0), **injected)
     summary = trainer.train()
-    assert summary["peak_rss_source"] == "VmHWM" and summary["peak_rss_mb"] < before + 150
+    assert summary["peak_rss_source"] == "VmHWM" and summary["peak_rss_mb"] < before + 150, _memory_readings()
+
+
+def test_a_reset_that_leaves_vmhwm_above_vmrss_is_not_trusted(monkeypatch, tmp_path):
+    from kgs4d.train import resources
+
+    clear_refs, status = tmp_path / "clear_refs", tmp_path / "status"
+    monkeypatch.setattr(resources, "_CLEAR_REFS", clear_refs)
+    monkeypatch.setattr(resources, "_STATUS", status)
+    status.write_text("Name:\tpython\nVmHWM:\t  950000 kB\nVmRSS:\t  500000 kB\n")  # the write was a no-op
+    resources.reset_peak_memory(torch.device("cpu"))
+    assert clear_refs.read_text() == "5"
+    assert resources.peak_memory(torch.device("cpu"))["peak_rss_source"] == "ru_maxrss"
+    status.write_text("VmHWM:\t  500100 kB\nVmRSS:\t  500000 kB\n")  # reset to the current RSS
+    resources.reset_peak_memory(torch.device("cpu"))
+    status.write_text("VmHWM:\t  800000 kB\nVmRSS:\t  600000 kB\n")
+    peak = resources.peak_memory(torch.device("cpu"))
+    assert peak["peak_rss_source"] == "VmHWM" and peak["peak_rss_mb"] == pytest.approx(800000 / 1024)
+    status.write_text("VmRSS:\t  600000 kB\n")  # no VmHWM line
+    assert resources.peak_memory(torch.device("cpu"))["peak_rss_source"] == "ru_maxrss"
 
 
 def test_peak_memory_falls_back_to_ru_maxrss_and_resets_cuda_peaks(monkeypatch, tmp_path):
