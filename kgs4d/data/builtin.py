@@ -279,11 +279,18 @@ def builtin_scene_path(cache_dir: Path, config: BuiltinSceneConfig = BuiltinScen
     staging = Path(tempfile.mkdtemp(prefix=".builtin-", dir=cache_dir))
     try:
         make_builtin_scene(staging, config)
-        if (target / _DONE).is_file():  # generated meanwhile by another process
-            return target
-        if target.exists():
-            shutil.rmtree(target)
-        staging.rename(target)
+        if target.exists() and not (target / _DONE).is_file():  # incomplete: set aside whole, then removed
+            broken = Path(tempfile.mkdtemp(prefix=".broken-", dir=cache_dir))
+            try:
+                target.rename(broken / "scene")
+            except FileNotFoundError:  # another process set it aside first
+                pass
+            shutil.rmtree(broken)
+        try:
+            staging.rename(target)
+        except OSError:  # another process renamed its complete scene there first
+            if not (target / _DONE).is_file():
+                raise
     finally:
         if staging.exists():
             shutil.rmtree(staging)

@@ -189,6 +189,34 @@ def test_bad_config_is_rejected() -> None:
         BuiltinSceneConfig(n_test=0)
 
 
+def test_scene_path_keeps_the_scene_another_process_finished_first(tmp_path: Path, monkeypatch) -> None:
+    from kgs4d.data import builtin
+
+    make = builtin.make_builtin_scene
+    finished_first: list[int] = []
+
+    def make_while_another_process_finishes(root: Path, config: BuiltinSceneConfig) -> None:
+        make(root, config)
+        if not finished_first:  # the other process renames its complete scene in before this one does
+            monkeypatch.setattr(builtin, "make_builtin_scene", make)
+            other = builtin_scene_path(tmp_path, config)
+            finished_first.append((other / "train" / "r_000.png").stat().st_ino)
+
+    monkeypatch.setattr(builtin, "make_builtin_scene", make_while_another_process_finishes)
+    path = builtin_scene_path(tmp_path, TINY)
+    assert (path / "train" / "r_000.png").stat().st_ino == finished_first[0]  # not replaced under its reader
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]  # no staging folder left
+
+
+def test_scene_path_replaces_an_incomplete_scene(tmp_path: Path) -> None:
+    broken = tmp_path / f"builtin-{config_hash(TINY)}"
+    (broken / "train").mkdir(parents=True)
+    (broken / "train" / "r_000.png").write_bytes(b"half")
+    path = builtin_scene_path(tmp_path, TINY)
+    assert path == broken and _pixels(path, {"file_path": "./train/r_000"}).shape == (32, 32, 4)
+    assert [p.name for p in tmp_path.iterdir()] == [path.name]
+
+
 def test_scene_path_is_cached(tmp_path: Path) -> None:
     first = builtin_scene_path(tmp_path, TINY)
     stamp = (first / "train" / "r_000.png").stat().st_mtime_ns
