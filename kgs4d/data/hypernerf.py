@@ -42,6 +42,7 @@ from kgs4d.data.validate import (
     json_array,
     json_key,
     json_number,
+    json_pixels,
     read_json,
 )
 
@@ -110,16 +111,17 @@ def _camera(path: Path, center: np.ndarray, scale: float) -> tuple[np.ndarray, n
     skew = json_number(cam.get("skew", 0.0), path, "skew")
     radial = json_array(cam.get("radial_distortion", [0.0, 0.0, 0.0]), (3,), path, "radial_distortion")
     tangential = json_array(cam.get("tangential_distortion", [0.0, 0.0]), (2,), path, "tangential_distortion")
-    width, height = json_array(json_key(cam, "image_size", path), (2,), path, "image_size").astype(int)
+    size = json_array(json_key(cam, "image_size", path), (2,), path, "image_size")
+    width, height = (json_pixels(float(v), path, "image_size") for v in size)
     check_pose(rotation, path, "orientation")
-    if focal <= 0 or aspect <= 0 or width < 1 or height < 1:
-        raise DatasetError(f"{path}: focal_length, pixel_aspect_ratio and image_size must be positive")
+    if focal <= 0 or aspect <= 0:
+        raise DatasetError(f"{path}: focal_length and pixel_aspect_ratio must be positive")
     viewmat = np.eye(4)
     viewmat[:3, :3] = rotation
     viewmat[:3, 3] = -rotation @ ((position - center) * scale)
     K = np.array([[focal, skew, cx], [0.0, focal * aspect, cy], [0.0, 0.0, 1.0]])
     distortion = np.array([radial[0], radial[1], tangential[0], tangential[1], radial[2]])
-    return viewmat, K, (int(width), int(height)), distortion
+    return viewmat, K, (width, height), distortion
 
 
 def _image_source(root: Path, item: str, size: tuple[int, int], downscale: int) -> tuple[Path, int, tuple[int, int]]:

@@ -30,7 +30,15 @@ from kgs4d.data._common import (
 )
 from kgs4d.data.frame import Frame, PointCloud, Scene
 from kgs4d.data.images import downscaled_size
-from kgs4d.data.validate import DatasetError, MissingFileError, check_pose, json_array, json_key, json_number, read_json
+from kgs4d.data.validate import (
+    DatasetError,
+    MissingFileError,
+    check_pose,
+    json_array,
+    json_key,
+    json_pixels,
+    read_json,
+)
 
 __all__ = ["is_panoptic", "load_panoptic"]
 
@@ -66,8 +74,8 @@ def _read_meta(
     """
     path = root / name
     meta = read_json(path)
-    width = int(json_number(json_key(meta, "w", path), path, "w"))
-    height = int(json_number(json_key(meta, "h", path), path, "h"))
+    width = json_pixels(json_key(meta, "w", path), path, "w")
+    height = json_pixels(json_key(meta, "h", path), path, "h")
     tables = {key: _table(meta, key, path) for key in ("k", "w2c", "fn", "cam_id")}
     steps = len(tables["fn"])
     for key, table in tables.items():
@@ -104,6 +112,10 @@ def _read_meta(
     found = probe_sizes(paths, path) if paths else (width, height)
     if found != (width, height):
         raise DatasetError(f"{path}: images are {found[0]}x{found[1]}, but 'w' and 'h' give {width}x{height}")
+    mask_paths = [f.mask_path for f in frames if f.mask_path is not None]
+    found = probe_sizes(mask_paths, path) if mask_paths else (width, height)
+    if found != (width, height):
+        raise DatasetError(f"{path}: masks in seg/ are {found[0]}x{found[1]}, but the images are {width}x{height}")
     return frames, steps
 
 

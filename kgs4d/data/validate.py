@@ -107,6 +107,14 @@ def json_number(value: Any, path: Path, where: str) -> float:
     return float(value)
 
 
+def json_pixels(value: Any, path: Path, where: str) -> int:
+    """Turn a JSON value into an image size in pixels: a whole number >= 1 (``1080`` or ``1080.0``)."""
+    number = json_number(value, path, where)
+    if number < 1 or number != int(number):
+        raise DatasetError(f"{path}: {where} must be a whole number of pixels >= 1, got {value!r}")
+    return int(number)
+
+
 def check_pose(matrix: np.ndarray, path: Path, where: str) -> None:
     """Check that a [4, 4] (or [3, 4]) transform is finite and rigid: an orthonormal rotation with det 1.
 

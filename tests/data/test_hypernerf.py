@@ -153,3 +153,17 @@ def test_missing_1x_with_2x_suggests_downscale_2(tmp_path):
     with pytest.raises(DatasetError, match=r"rgb.1x.t0\.png: image file is missing; rgb/2x/ has it: pass downscale=2"):
         load_hypernerf(root)
     assert len(load_hypernerf(root, downscale=2).train) == 4
+
+
+@pytest.mark.parametrize("size", [[12.5, 8], [12, 0], [12, -8]])
+def test_image_size_must_be_whole_pixels(tmp_path, size):
+    root = write_hypernerf(tmp_path / "cap")
+    cam = json.loads((root / "camera" / "t0.json").read_text())
+    cam["image_size"] = size
+    (root / "camera" / "t0.json").write_text(json.dumps(cam))
+    with pytest.raises(DatasetError, match=r"t0\.json: image_size must be a whole number of pixels >= 1"):
+        load_hypernerf(root)
+    cam["image_size"] = [12.0, 8.0]  # whole numbers written as floats are sizes
+    (root / "camera" / "t0.json").write_text(json.dumps(cam))
+    frame = load_hypernerf(root).train[0]
+    assert (frame.width, frame.height) == (12, 8)

@@ -91,3 +91,27 @@ def test_test_times_use_the_train_number_of_steps(tmp_path):
     _keep_steps(root / "train_meta.json", 2)
     with pytest.raises(DatasetError, match="test_meta.json: 3 time steps, more than the 2 of train_meta.json"):
         load_panoptic(root)
+
+
+@pytest.mark.parametrize(("key", "value"), [("w", 10.5), ("h", 0)])
+def test_image_size_must_be_whole_pixels(tmp_path, key, value):
+    root = write_panoptic(tmp_path / "seq", steps=2, seg=False)
+    meta = json.loads((root / "train_meta.json").read_text())
+    meta[key] = value
+    (root / "train_meta.json").write_text(json.dumps(meta))
+    with pytest.raises(DatasetError, match=rf"train_meta.json: {key} must be a whole number of pixels >= 1"):
+        load_panoptic(root)
+
+
+def test_masks_of_another_size_are_refused_when_read_lazily_too(tmp_path):
+    root = write_panoptic(tmp_path / "seq", steps=2)
+    meta = json.loads((root / "train_meta.json").read_text())
+    masks = sorted((root / "seg").rglob("*.png"))
+    Image.fromarray(np.zeros((4, 5), dtype=np.uint8)).save((root / "seg" / meta["fn"][1][0]).with_suffix(".png"))
+    with pytest.raises(DatasetError, match=r"seg/0/000001\.png: image is 5x4, but .* is 10x8"):
+        load_panoptic(root, cache=False)
+    for mask in masks:
+        Image.fromarray(np.zeros((4, 5), dtype=np.uint8)).save(mask)
+    with pytest.raises(DatasetError, match=r"train_meta.json: masks in seg/ are 5x4, but the images are 10x8"):
+        load_panoptic(root, cache=False)
+    assert load_panoptic(root, cache=False, masks=False).train[0].mask_path is None
