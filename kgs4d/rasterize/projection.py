@@ -14,7 +14,8 @@ import torch
 __all__ = ["RADIUS_MODES", "fully_fused_projection", "persp_proj", "world_to_cam"]
 
 RADIUS_MODES = ("3sigma", "opacity")
-"""``"3sigma"``: box of the 3-sigma ellipse; ``"opacity"``: the tighter ``sqrt(2 ln(255 opacity))``-sigma box."""
+"""``"3sigma"``: box of the 3-sigma ellipse (3D-GS); ``"opacity"``: gsplat >= 1.5's box of
+``min(3.33, sqrt(2 ln(255 opacity)))`` sigma, Gaussians of opacity < 1/255 culled."""
 
 _ALPHA_THRESHOLD = 1.0 / 255.0
 _MAX_RADIUS = float(2**30)
@@ -83,7 +84,7 @@ def _radii(
 ) -> tuple[torch.Tensor, torch.Tensor]:
     """Half-widths of the axis-aligned box of each 2D Gaussian (not differentiable) and an extra validity mask."""
     var = torch.stack([covars2d[..., 0, 0], covars2d[..., 1, 1]], dim=-1).detach()
-    extend = torch.full_like(var[..., 0], 3.0)
+    extend = torch.full_like(var[..., 0], 3.33 if radius_mode == "opacity" else 3.0)
     valid = torch.ones_like(extend, dtype=torch.bool)
     if radius_mode == "opacity" and opacities is not None:
         op = opacities.detach()

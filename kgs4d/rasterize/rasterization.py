@@ -139,7 +139,8 @@ def rasterization(
         tangential_coeffs: gsplat option, only None.
         thin_prism_coeffs: gsplat option, only None.
         viewmats_rs: gsplat option, only None.
-        radius_mode: ``"3sigma"`` or ``"opacity"`` (box of ``min(3, sqrt(2 ln(255 opacity)))`` sigma).
+        radius_mode: ``"3sigma"`` or ``"opacity"`` (gsplat >= 1.5's box of ``min(3.33, sqrt(2 ln(255 opacity)))``
+            sigma; opacity < 1/255 culled).
         chunk_pairs: compositing working-memory budget in Gaussian-pixel pairs.
         saved_pairs: pairs whose compositing state is kept for the backward instead of recomputed.
 
@@ -210,6 +211,9 @@ def rasterization(
         render = torch.cat([render[..., :-1], render[..., -1:] / alphas.clamp_min(1e-10)], dim=-1)
     out_shape = (*batch, c, height, width)
     meta: dict[str, Any] = {
+        "batch_ids": None,  # gsplat's packed-layout ids: None, as gsplat gives them with packed=False
+        "camera_ids": None,
+        "gaussian_ids": None,
         "radii": radii.reshape(*batch, c, n, 2),
         "means2d": means2d,
         "depths": depths.reshape(*batch, c, n),

@@ -95,7 +95,7 @@ def project_one_camera(means, quats, scales, viewmat, K, width, height, eps2d, n
     if antialiased:
         opac = opac * torch.sqrt(torch.where(valid, det0 / dets, torch.ones_like(det)).clamp_min(1e-30))
     mean2d = torch.stack([fx * x / zs + cx, fy * y / zs + cy], -1)
-    extend = torch.full_like(z, 3.0)
+    extend = torch.full_like(z, 3.33 if mode == "opacity" else 3.0)
     if mode == "opacity":
         valid = valid & (opac >= 1 / 255)
         extend = torch.minimum(extend, torch.sqrt(2 * torch.log(opac.clamp_min(1 / 255) * 255)))

@@ -8,7 +8,9 @@ from .conftest import cast, random_scene
 
 
 def _update_state(state, info):
-    """What gsplat's DefaultStrategy._update_state reads from meta (absgrad=False, packed=False)."""
+    """What gsplat's DefaultStrategy._update_state reads from meta (absgrad=False, packed=False; gsplat 1.5.3)."""
+    for key in ("width", "height", "n_cameras", "radii", "gaussian_ids", "means2d"):
+        assert key in info, f"{key} is required but missing."
     grads = info["means2d"].grad.clone()
     grads[..., 0] *= info["width"] / 2.0 * info["n_cameras"]
     grads[..., 1] *= info["height"] / 2.0 * info["n_cameras"]
@@ -38,6 +40,7 @@ def test_meta_feeds_gsplat_densification_bookkeeping():
     assert float(info["means2d"].grad[~visible].abs().sum()) == 0.0
     for key in ("depths", "conics", "opacities", "tiles_per_gauss", "isect_ids", "flatten_ids", "isect_offsets"):
         assert key in info
+    assert info["gaussian_ids"] is None and info["camera_ids"] is None and info["batch_ids"] is None  # unpacked
     assert info["isect_offsets"].shape == (2, info["tile_height"], info["tile_width"])
     state = {"grad2d": torch.zeros(30), "count": torch.zeros(30), "radii": torch.zeros(30)}
     _update_state(state, info)

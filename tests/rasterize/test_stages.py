@@ -54,6 +54,29 @@ def test_projection_means2d_match_kornia_pinhole():
     assert radii.dtype == torch.int32 and radii.shape == (3, 40, 2)
 
 
+def test_radii_are_3d_gs_3_sigma_or_gsplat_15_opacity_aware_boxes():
+    # One Gaussian at the optical axis, depth 2, scales (0.1, 0.05, 0.1), fx = fy = 100: 2D variances
+    # (100 * 0.1 / 2)^2 + 0.3 = 25.3 and 6.55. gsplat 1.5's rule (ProjectionEWA3DGSFused.cu): extend =
+    # min(3.33, sqrt(2 ln(255 opacity))), radius = ceil(extend * sqrt(var)), opacity < 1/255 culled.
+    means = torch.tensor([[0.0, 0.0, 2.0]], dtype=torch.float64)
+    covars = torch.diag(torch.tensor([0.1, 0.05, 0.1], dtype=torch.float64) ** 2)[None]
+    viewmats = torch.eye(4, dtype=torch.float64)[None]
+    Ks = torch.tensor([[[100.0, 0.0, 32.0], [0.0, 100.0, 32.0], [0.0, 0.0, 1.0]]], dtype=torch.float64)
+    sigma = torch.tensor([25.3, 6.55], dtype=torch.float64).sqrt()
+    radii = fully_fused_projection(means, covars, viewmats, Ks, 64, 64)[0]
+    assert radii[0, 0].tolist() == torch.ceil(3.0 * sigma).tolist() == [16, 8]
+    for opacity, extend in ((0.9, 3.33), (0.05, math.sqrt(2 * math.log(255 * 0.05)))):
+        radii = fully_fused_projection(
+            means, covars, viewmats, Ks, 64, 64, opacities=torch.tensor([[opacity]]), radius_mode="opacity"
+        )[0]
+        assert radii[0, 0].tolist() == torch.ceil(extend * sigma).tolist(), opacity
+    assert torch.ceil(3.33 * sigma).tolist() == [17, 9]  # wider than 3 sigma: 3.33 * 5.03 = 16.75
+    radii = fully_fused_projection(
+        means, covars, viewmats, Ks, 64, 64, opacities=torch.tensor([[0.003]]), radius_mode="opacity"
+    )[0]
+    assert radii[0, 0].tolist() == [0, 0]  # below 1/255
+
+
 def test_rasterize_pinhole_matches_viewmats_path():
     s = random_scene(2, n=20, c=2)
     cam = to_pinhole_camera(s["viewmats"], s["Ks"], 23, 19)
