@@ -3,6 +3,8 @@
 from __future__ import annotations
 
 import functools
+import re
+import sys
 from collections.abc import Callable, Mapping
 from typing import Any
 
@@ -37,6 +39,36 @@ def default_rasterize_fn() -> RasterizeFn:
     from kgs4d.rasterize import rasterization
 
     return functools.partial(rasterization, tile_size=8)
+
+
+GSPLAT_BATCHED = (1, 5, 3)
+"""The first gsplat release whose ``rasterization`` takes the leading batch dimension of a multi-time step."""
+
+
+def check_rasterize_fn(rasterize_fn: RasterizeFn, batch_size: int, has_field: bool) -> None:
+    """Refuse a gsplat older than :data:`GSPLAT_BATCHED` where steps render views of several times at once.
+
+    Such a gsplat asserts ``means.shape == (N, 3)`` at the first step of the fine stage; this says so at the start.
+
+    Args:
+        rasterize_fn: the renderer (``gsplat.rasterization``, possibly inside ``functools.partial``).
+        batch_size: views per step.
+        has_field: whether the model deforms its Gaussians (a static model renders one set for every view).
+    """
+    func = rasterize_fn
+    while isinstance(func, functools.partial):
+        func = func.func
+    module = getattr(func, "__module__", None) or ""
+    if batch_size == 1 or not has_field or module.split(".")[0] != "gsplat":
+        return
+    version = str(getattr(sys.modules.get("gsplat"), "__version__", "0"))
+    numbers = tuple(int(part) for part in re.findall(r"\d+", version)[:3])
+    if numbers < GSPLAT_BATCHED:
+        need = ".".join(map(str, GSPLAT_BATCHED))
+        raise ValueError(
+            f"gsplat {version} cannot render a batch of views at different times (batch_size={batch_size}); "
+            f"it needs gsplat>={need}, or batch_size=1"
+        )
 
 
 class DynamicGaussians(nn.Module):

@@ -17,7 +17,7 @@ from kgs4d.eval.metrics import psnr
 from kgs4d.train.config import FIELD_PRECISIONS, TrainConfig, check_device
 from kgs4d.train.interrupt import deferred_interrupt
 from kgs4d.train.losses import photometric_loss
-from kgs4d.train.model import DynamicGaussians, RasterizeFn, default_rasterize_fn
+from kgs4d.train.model import DynamicGaussians, RasterizeFn, check_rasterize_fn, default_rasterize_fn
 from kgs4d.train.optim import make_field_optimizer, make_splat_optimizers, set_learning_rates
 from kgs4d.train.progress import JsonlLog, ProgressBar
 from kgs4d.train.resources import machine_info, peak_memory, reset_peak_memory, slow_bfloat16_reason
@@ -116,6 +116,7 @@ class Trainer:
             config = with_embedding_count(config, int(splats["means"].shape[0]))
             self.config = config
             field = self.field_factory(config.method, scene.bounds, config.field_overrides)
+        check_rasterize_fn(self.rasterize_fn, config.batch_size, field is not None)
         field_dtype = FIELD_PRECISIONS[config.field_precision]
         slow = slow_bfloat16_reason(self.device) if field_dtype == torch.bfloat16 else None
         if slow:

@@ -1,5 +1,7 @@
 from __future__ import annotations
 
+import dataclasses
+
 import pytest
 import torch
 
@@ -86,3 +88,33 @@ def test_float64_model_evaluates_its_field_in_float64(tiny_scene):
     ref = model.field.forward_times(s["means"], s["quats"], s["scales"], times)
     assert raw["means"].dtype == torch.float64
     torch.testing.assert_close(raw["means"], ref.means, rtol=0, atol=0)
+
+
+@pytest.mark.parametrize(("version", "batch_size", "method", "refused"), [
+    ("1.5.2", 2, "tiny", True), ("1.4.0", 4, "tiny", True), ("1.5.3", 2, "tiny", False),
+    ("1.5.2", 1, "tiny", False), ("1.5.2", 2, "static", False),
+])  # fmt: skip
+def test_gsplat_before_1_5_3_is_refused_where_a_step_renders_several_times(
+    monkeypatch, tiny_scene, tiny_config, injected, version, batch_size, method, refused
+):
+    import functools
+    import sys
+    import types
+
+    from kgs4d.train import Trainer
+
+    def rasterization(*args, **kwargs):  # stands in for gsplat.rasterization
+        return fake_rasterization(*args, **kwargs)
+
+    rasterization.__module__ = "gsplat.rendering"
+    monkeypatch.setitem(sys.modules, "gsplat", types.SimpleNamespace(__version__=version))
+    config = dataclasses.replace(tiny_config, batch_size=batch_size, method=method)
+    make = functools.partial(
+        Trainer, tiny_scene, config, field_factory=injected["field_factory"],
+        rasterize_fn=functools.partial(rasterization, packed=False),
+    )  # fmt: skip
+    if refused:
+        with pytest.raises(ValueError, match=rf"gsplat {version} cannot render a batch .* needs gsplat>=1\.5\.3"):
+            make()
+    else:
+        make()
