@@ -7,6 +7,8 @@ import json
 from collections.abc import Mapping
 from typing import Any
 
+from kgs4d.cli import STRATEGY_OPTIONS
+
 __all__ = ["check_resume_options"]
 
 
@@ -41,7 +43,7 @@ def _flag_of(args: argparse.Namespace, path: str) -> str:
     """The option that set a config entry (``--preset`` for entries that no option given sets)."""
     top, _, rest = path.partition(".")
     key = rest.split(".")[0]
-    if top == "strategy" and key in ("max_gaussians", "prune_deformed_scale3d") and getattr(args, key) is not None:
+    if top == "strategy" and key in STRATEGY_OPTIONS and getattr(args, key) is not None:
         return "--" + key.replace("_", "-")
     given = {"strategy": args.strategy, "field_overrides": args.field}
     if top in given:

@@ -31,6 +31,9 @@ _TRAIN_OPTIONS: dict[str, Callable[[str], Any]] = {
 }  # fmt: skip
 """Options of ``train`` that set a :class:`~kgs4d.train.TrainConfig` field of the same name (default: unset)."""
 
+STRATEGY_OPTIONS = ("max_gaussians", "prune_deformed_scale3d")
+"""Options of ``train`` that set a :class:`~kgs4d.train.TrainConfig` ``strategy`` field of the same name."""
+
 _RUN_FILES = ("checkpoint.pt", "train_log.jsonl")
 """The files of a run folder that a fresh ``train`` would replace or append to."""
 
@@ -125,9 +128,7 @@ def _train_config(args: argparse.Namespace, base: Any = None) -> Any:
     else:
         config = dataclasses.replace(base, **overrides)
     strategy = dict(args.strategy or {})
-    strategy.update(
-        {k: getattr(args, k) for k in ("max_gaussians", "prune_deformed_scale3d") if getattr(args, k) is not None}
-    )
+    strategy.update({k: getattr(args, k) for k in STRATEGY_OPTIONS if getattr(args, k) is not None})
     return with_overrides(config, args.field, strategy)
 
 
